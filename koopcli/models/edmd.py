@@ -1,0 +1,113 @@
+"""EDMD on Gaussian RBFs: ``z = [x, RBF_1(x) .. RBF_n(x)]``, ``K`` by least squares.
+
+The states are the first observables, so the output map ``C = [I 0]`` is exact.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from koopcli.models.base import (
+    Estimator,
+    FitContext,
+    FitResult,
+    KoopmanModel,
+    ModelConfig,
+    state_output_map,
+)
+from koopcli.observables.rbf import RbfFeatures, StateScaling
+
+
+class EdmdConfig(ModelConfig):
+    """Hyperparameters of EDMD-RBF (``train.<system>.rbf``)."""
+
+    ridge: float = Field(
+        1e-8,
+        ge=0,
+        description="Tikhonov weight on K, relative to the mean diagonal of Z^T Z",
+    )
+
+
+def fit_linear_map(z_now: np.ndarray, z_next: np.ndarray, ridge: float = 0.0) -> np.ndarray:
+    """Least-squares ``K`` with ``z_next ~= z_now @ K.T``; both (n_pairs, n_lift).
+
+    With ``ridge > 0`` solves ``(Z^T Z + lam I) K^T = Z^T Z'`` where
+    ``lam = ridge * trace(Z^T Z) / n_lift``; with ``ridge == 0``, plain ``lstsq``.
+    """
+    if ridge == 0.0:
+        kt, *_ = np.linalg.lstsq(z_now, z_next, rcond=None)
+        return kt.T
+    gram = z_now.T @ z_now
+    lam = ridge * np.trace(gram) / gram.shape[0]
+    gram[np.diag_indices_from(gram)] += lam
+    kt = np.linalg.solve(gram, z_now.T @ z_next)
+    return kt.T
+
+
+def consecutive_pairs(trajectories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All (x_t, x_{t+1}) pairs of (n_traj, n_steps, n_state): two (n_pairs, n_state)."""
+    n_state = trajectories.shape[-1]
+    return (
+        trajectories[:, :-1].reshape(-1, n_state),
+        trajectories[:, 1:].reshape(-1, n_state),
+    )
+
+
+def lift_states_and_rbf(x: np.ndarray, rbf: RbfFeatures) -> np.ndarray:
+    """``[x, RBF(x)]`` for ``x`` (..., n_state): shape (..., n_state + n_rbf)."""
+    return np.concatenate([x, rbf.transform(x)], axis=-1)
+
+
+class EdmdRbfModel(KoopmanModel):
+    """Fitted EDMD-RBF model: ``K``, ``C`` and the RBFs that lift a state."""
+
+    family: ClassVar[str] = "rbf"
+
+    def __init__(self, K: np.ndarray, C: np.ndarray, rbf: RbfFeatures) -> None:
+        super().__init__(K, C)
+        self.rbf = rbf
+
+    def lift(self, x: np.ndarray) -> np.ndarray:
+        return lift_states_and_rbf(x, self.rbf)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        return {
+            "K": self.K,
+            "C": self.C,
+            "centers": self.rbf.centers,
+            "scale_mean": self.rbf.scaling.mean,
+            "scale_std": self.rbf.scaling.std,
+        }
+
+    def attrs(self) -> dict[str, Any]:
+        return {"eps": float(self.rbf.eps), "n_rbf": self.rbf.n_rbf}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> EdmdRbfModel:
+        rbf = RbfFeatures(
+            centers=arrays["centers"],
+            scaling=StateScaling(mean=arrays["scale_mean"], std=arrays["scale_std"]),
+            eps=float(attrs["eps"]),
+        )
+        return cls(arrays["K"], arrays["C"], rbf)
+
+
+class EdmdRbf(Estimator):
+    """EDMD over all consecutive pairs of all training trajectories."""
+
+    Config: ClassVar[type[ModelConfig]] = EdmdConfig
+    needs_rbf: ClassVar[bool] = True
+    config: EdmdConfig
+
+    def fit(self, trajectories: np.ndarray, context: FitContext) -> FitResult:
+        if context.rbf is None:
+            raise ValueError("EDMD-RBF needs the RBF centres from cluster-rbf")
+        x_now, x_next = consecutive_pairs(trajectories)
+        z_now = lift_states_and_rbf(x_now, context.rbf)
+        z_next = lift_states_and_rbf(x_next, context.rbf)
+        K = fit_linear_map(z_now, z_next, self.config.ridge)
+        C = state_output_map(trajectories.shape[-1], K.shape[0])
+        return FitResult(model=EdmdRbfModel(K, C, context.rbf))

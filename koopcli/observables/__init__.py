@@ -1,0 +1,1 @@
+"""Observable dictionaries that lift a state into the Koopman space."""

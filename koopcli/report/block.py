@@ -1,0 +1,87 @@
+"""Report section of the sliding block: Fig. 9 (friction law), Fig. 5-style centres,
+Fig. 10-style predictions and the k-means vs uniform centre comparison."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from koopcli.report import figures as figs
+from koopcli.report.context import SystemContext
+from koopcli.report.document import Document
+from koopcli.systems.block import BlockConfig, SlidingBlock
+
+
+def friction_law(block: SlidingBlock) -> Figure:
+    """Eq. (6) over velocity, with F_brk, F_c and the thresholds marked (Fig. 9)."""
+    cfg = block.config
+    v_max = max(abs(cfg.velocity_range[0]), abs(cfg.velocity_range[1]), 0.5)
+    v = np.linspace(-v_max, v_max, 2001)
+    fig, (ax, zoom) = plt.subplots(1, 2, figsize=(9, 3.6))
+    for a in (ax, zoom):
+        a.plot(v, block.friction.force(v), color="k")
+        a.axhline(cfg.breakaway_force, color="tab:red", ls=":", label="F_brk")
+        a.axhline(cfg.coulomb_force, color="tab:blue", ls=":", label="F_c")
+        a.set_xlabel("sliding velocity xdot (m/s)")
+        a.set_ylabel("friction force f (N)")
+        a.grid(True, alpha=0.3)
+    v_st = block.friction.stribeck_velocity
+    zoom.set_xlim(-6 * v_st, 6 * v_st)
+    zoom.set_ylim(-1.3 * cfg.breakaway_force, 1.3 * cfg.breakaway_force)
+    zoom.axvline(v_st, color="tab:green", ls="--", label="v_st")
+    zoom.axvline(block.friction.coulomb_velocity, color="tab:purple", ls="--", label="v_c")
+    zoom.legend(fontsize=8)
+    ax.set_title("Stribeck friction, eq. (6)")
+    zoom.set_title("near zero velocity")
+    fig.tight_layout()
+    return fig
+
+
+def block_section(doc: Document, ctx: SystemContext) -> None:
+    block = SlidingBlock(BlockConfig.model_validate(ctx.data.attrs["params"]))
+    doc.figure(friction_law(block), "Block: the friction law of eq. (6) (Fig. 9).")
+    stuck = np.abs(ctx.data.train.x[:, -1, 1]) < block.friction.coulomb_velocity
+    doc.paragraph(
+        f"{ctx.data.train.x.shape[0]} training and {ctx.data.val.x.shape[0]} validation "
+        f"trajectories of {ctx.data.attrs['params']['duration']} s at dt = "
+        f"{ctx.data.attrs['dt']} s; {stuck.mean():.0%} of the training runs end stuck "
+        f"(|xdot| < v_c = {block.friction.coulomb_velocity:.3g} m/s)."
+    )
+    if ctx.rbf is not None:
+        samples = ctx.data.train.x.reshape(-1, 2)
+        centres = {k: ctx.rbf.sets[k].centers for k in ("kmeans", "uniform") if k in ctx.rbf.sets}
+        doc.figure(
+            figs.samples_and_centres(
+                samples, centres, (0, 1), ("x (m)", "xdot (m/s)"),
+                "Block: training samples and RBF centres",
+            ),
+            "Block: training states (red) with the k-means RBF centres and the uniform "
+            "baseline centres (Fig. 5 style).",
+        )
+    if not ctx.results:
+        return
+    show = ctx.example_indices()
+    stride = int(ctx.results[0].rollouts.attrs["stride"])
+    preds = {
+        r.name: r.rollouts.x_pred[show] for r in ctx.results if r.name in ("rbf", "dkn", "combined")
+    } or {r.name: r.rollouts.x_pred[show] for r in ctx.results}
+    doc.figure(
+        figs.predictions(
+            ctx.results[0].rollouts.t, ctx.strided_truth(stride)[show], preds,
+            ("x (m)", "xdot (m/s)"), "Block: linear Koopman predictions from the first state",
+        ),
+        "Block: true (black) vs predicted (dashed) validation trajectories (Fig. 10).",
+    )
+    by_name = {r.name: r.metrics for r in ctx.results}
+    if "rbf" in by_name and "rbf_uniform" in by_name:
+        h = str(max(int(k) for k in by_name["rbf"]["horizons"]))
+        km = by_name["rbf"]["horizons"].get(h, {}).get("nrmse")
+        un = by_name["rbf_uniform"]["horizons"].get(h, {}).get("nrmse")
+        if km is not None and un is not None:
+            verdict = "better" if km < un else "not better"
+            doc.paragraph(
+                f"Centre placement: over steps 1..{h}, EDMD on k-means centres reaches a "
+                f"normalised RMSE of {km:.4g} against {un:.4g} with the same number of centres "
+                f"drawn uniformly in the data box: k-means placement is {verdict}."
+            )

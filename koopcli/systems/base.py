@@ -1,0 +1,111 @@
+"""The interface every dynamical system implements.
+
+A system module defines a pydantic ``Config`` (physics, initial-condition box and
+sampling, validated once at the edge) and a ``System`` subclass holding only the
+math: initial-condition sampling and batch simulation on a fixed output grid.
+Systems never import typer, zarr or ``koopcli.params``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+ProgressCallback = Callable[[int], None]
+"""Called with the number of trajectories just finished."""
+
+
+class SimulationConfig(BaseModel):
+    """Sampling settings shared by every system (``simulate.<system>`` in params.yaml)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    n_train: int = Field(200, gt=0, description="training trajectories")
+    n_val: int = Field(50, gt=0, description="held-out validation trajectories")
+    duration: float = Field(3.0, gt=0, description="length of each trajectory, s")
+    dt: float = Field(0.01, gt=0, description="output sample interval, s")
+    rtol: float = Field(1e-8, gt=0, lt=1, description="integrator relative tolerance")
+    atol: float = Field(1e-10, gt=0, description="integrator absolute tolerance")
+
+    @model_validator(mode="after")
+    def _dt_fits_duration(self) -> SimulationConfig:
+        if self.dt > self.duration:
+            raise ValueError(f"dt={self.dt} s is longer than duration={self.duration} s")
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        """Samples per trajectory, the initial state included."""
+        return int(round(self.duration / self.dt)) + 1
+
+    def time_grid(self) -> np.ndarray:
+        """Output times, s, shape (n_steps,)."""
+        return np.arange(self.n_steps, dtype=np.float64) * self.dt
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Trajectories on a fixed grid.
+
+    ``x`` has shape (n_traj, n_steps, n_state). ``per_sample`` arrays have shape
+    (n_traj, n_steps); ``per_trajectory`` arrays have shape (n_traj,).
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    per_sample: dict[str, np.ndarray] = field(default_factory=dict)
+    per_trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+class System(ABC):
+    """A dynamical system: sample initial states, simulate them on a grid."""
+
+    name: ClassVar[str]
+    state_names: ClassVar[tuple[str, ...]]
+    state_units: ClassVar[tuple[str, ...]]
+    Config: ClassVar[type[SimulationConfig]]
+
+    def __init__(self, config: SimulationConfig) -> None:
+        self.config = config
+
+    @property
+    def n_state(self) -> int:
+        return len(self.state_names)
+
+    @abstractmethod
+    def sample_initial_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Draw ``n`` initial states, shape (n, n_state), in state units."""
+
+    @abstractmethod
+    def simulate(
+        self,
+        x0: np.ndarray,
+        t: np.ndarray,
+        progress: ProgressCallback | None = None,
+    ) -> SimulationResult:
+        """Integrate each row of ``x0`` (n_traj, n_state) and sample it at ``t`` (s)."""
+
+    def attrs(self) -> dict[str, Any]:
+        """Extra JSON-plain attributes stored with the trajectories (geometry etc.)."""
+        return {}
+
+    def phase_masks(
+        self, x: np.ndarray, per_sample: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
+        """Named boolean masks (n_traj, n_steps) splitting the samples of true states
+        ``x`` (n_traj, n_steps, n_state) into phases for error break-downs."""
+        return {}
+
+    def outcome_metrics(
+        self,
+        x_pred: np.ndarray,
+        x_true: np.ndarray,
+        per_trajectory: dict[str, np.ndarray],
+    ) -> dict[str, Any]:
+        """System-specific task metrics of predicted vs true trajectories (JSON-plain)."""
+        return {}
