@@ -87,8 +87,10 @@ def simulate(
     p = _load(params, system)
     out = out or a.trajectories_path(data_dir, system)
     summary = stage.run(p, system, out)
-    print(f"wrote {out}: {summary['n_train']} train + {summary['n_val']} val trajectories, "
-          f"{summary['n_steps']} samples each")
+    print(
+        f"wrote {out}: {summary['n_train']} train + {summary['n_val']} val trajectories, "
+        f"{summary['n_steps']} samples each"
+    )
 
 
 @app.command("cluster-rbf")
@@ -138,8 +140,10 @@ def train(
         out,
         history or a.history_path(data_dir, system, model),
     )
-    print(f"wrote {out}: lifted dimension {summary['n_lift']}, spectral radius "
-          f"{summary['spectral_radius']:.4f}, fit {summary['fit_seconds']:.1f} s")
+    print(
+        f"wrote {out}: lifted dimension {summary['n_lift']}, spectral radius "
+        f"{summary['spectral_radius']:.4f}, fit {summary['fit_seconds']:.1f} s"
+    )
 
 
 @app.command()
@@ -171,10 +175,14 @@ def evaluate(
         metrics,
         plots or a.plots_path(data_dir, system, model),
     )
-    horizons = ", ".join(f"h={h}: {v['nrmse']:.4g}" if v["nrmse"] is not None else f"h={h}: inf"
-                         for h, v in summary["horizons"].items())
-    print(f"wrote {metrics}: normalised RMSE {horizons}; spectral radius "
-          f"{summary['spectral_radius']:.4f}")
+    horizons = ", ".join(
+        f"h={h}: {v['nrmse']:.4g}" if v["nrmse"] is not None else f"h={h}: inf"
+        for h, v in summary["horizons"].items()
+    )
+    print(
+        f"wrote {metrics}: normalised RMSE {horizons}; spectral radius "
+        f"{summary['spectral_radius']:.4f}"
+    )
 
 
 app.command("eval", help="Alias of evaluate.", hidden=False)(evaluate)

@@ -100,9 +100,7 @@ def _split_tree(split: Split) -> dict[str, Any]:
     return tree
 
 
-def write_trajectories(
-    path: Path, train: Split, val: Split, attrs: dict[str, Any]
-) -> None:
+def write_trajectories(path: Path, train: Split, val: Split, attrs: dict[str, Any]) -> None:
     attrs = {
         **attrs,
         "per_sample": sorted(train.per_sample),

@@ -50,9 +50,7 @@ def _write_tree(group: zarr.Group, tree: Tree) -> None:
             _write_tree(group.create_group(name), value)
             continue
         array = np.ascontiguousarray(value)
-        out = group.create_array(
-            name, shape=array.shape, dtype=array.dtype, chunks=_chunks(array)
-        )
+        out = group.create_array(name, shape=array.shape, dtype=array.dtype, chunks=_chunks(array))
         if array.size:
             out[...] = array
 
@@ -126,7 +124,9 @@ class Artefact:
         self.made_by = made_by
         self.attrs: dict[str, Any] = dict(group.attrs)
 
-    def array(self, name: str, ndim: int | None = None, dtype_kind: str | None = None) -> np.ndarray:
+    def array(
+        self, name: str, ndim: int | None = None, dtype_kind: str | None = None
+    ) -> np.ndarray:
         """Load array ``name`` (``a/b`` for subgroups), checking its rank and dtype kind."""
         try:
             node = self.group[name]

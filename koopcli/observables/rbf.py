@@ -86,9 +86,7 @@ def kmeans_centers(
     return scaling.invert(centers_scaled[order])
 
 
-def uniform_centers(
-    samples: np.ndarray, n_centers: int, rng: np.random.Generator
-) -> np.ndarray:
+def uniform_centers(samples: np.ndarray, n_centers: int, rng: np.random.Generator) -> np.ndarray:
     """Centres drawn uniformly in the bounding box of ``samples`` (pykoopman's default)."""
     lo, hi = samples.min(axis=0), samples.max(axis=0)
     return rng.uniform(lo, hi, size=(n_centers, samples.shape[1]))

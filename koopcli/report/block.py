@@ -53,7 +53,10 @@ def block_section(doc: Document, ctx: SystemContext) -> None:
         centres = {k: ctx.rbf.sets[k].centers for k in ("kmeans", "uniform") if k in ctx.rbf.sets}
         doc.figure(
             figs.samples_and_centres(
-                samples, centres, (0, 1), ("x (m)", "xdot (m/s)"),
+                samples,
+                centres,
+                (0, 1),
+                ("x (m)", "xdot (m/s)"),
                 "Block: training samples and RBF centres",
             ),
             "Block: training states (red) with the k-means RBF centres and the uniform "
@@ -68,8 +71,11 @@ def block_section(doc: Document, ctx: SystemContext) -> None:
     } or {r.name: r.rollouts.x_pred[show] for r in ctx.results}
     doc.figure(
         figs.predictions(
-            ctx.results[0].rollouts.t, ctx.strided_truth(stride)[show], preds,
-            ("x (m)", "xdot (m/s)"), "Block: linear Koopman predictions from the first state",
+            ctx.results[0].rollouts.t,
+            ctx.strided_truth(stride)[show],
+            preds,
+            ("x (m)", "xdot (m/s)"),
+            "Block: linear Koopman predictions from the first state",
         ),
         "Block: true (black) vs predicted (dashed) validation trajectories (Fig. 10).",
     )

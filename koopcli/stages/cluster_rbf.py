@@ -14,8 +14,13 @@ import numpy as np
 
 from koopcli.errors import KoopError
 from koopcli.io.artefacts import read_trajectories, write_rbf
-from koopcli.observables.rbf import RbfFeatures, StateScaling, default_eps, kmeans_centers
-from koopcli.observables.rbf import uniform_centers
+from koopcli.observables.rbf import (
+    RbfFeatures,
+    StateScaling,
+    default_eps,
+    kmeans_centers,
+    uniform_centers,
+)
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import int_seed_for, rng_for

@@ -64,9 +64,7 @@ def summarise(
         "nrmse_full": m.finite_or_none(full.mean),
         "nrmse_full_ci": [m.finite_or_none(full.low), m.finite_or_none(full.high)],
         "horizons": horizons,
-        "final_rmse": {
-            name: m.finite_or_none(rmse[-1, j]) for j, name in enumerate(state_names)
-        },
+        "final_rmse": {name: m.finite_or_none(rmse[-1, j]) for j, name in enumerate(state_names)},
     }
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")

@@ -72,7 +72,8 @@ def _model_tables(doc: Document, results: list[ModelResults]) -> None:
         for h in horizons:
             v = r.metrics["horizons"].get(str(h))
             row.append(
-                "n/a" if v is None or v["nrmse"] is None
+                "n/a"
+                if v is None or v["nrmse"] is None
                 else f"{v['nrmse']:.4g} [{_fmt(v['ci_low'])}, {_fmt(v['ci_high'])}]"
             )
         rows.append(row)
@@ -84,8 +85,16 @@ def _model_tables(doc: Document, results: list[ModelResults]) -> None:
     )
     doc.table(["model", *(f"h = {h}" for h in horizons)], rows)
     doc.table(
-        ["model", "lifted dim", "parameters", "spectral radius", "eig outside |z|=1",
-         "fit time (s)", "rollout (us/step)", "model dt (s)"],
+        [
+            "model",
+            "lifted dim",
+            "parameters",
+            "spectral radius",
+            "eig outside |z|=1",
+            "fit time (s)",
+            "rollout (us/step)",
+            "model dt (s)",
+        ],
         [
             [
                 r.name,
@@ -106,9 +115,7 @@ def _fmt(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.4g}"
 
 
-def _system_section(
-    doc: Document, params: Params, data_dir: Path, system: str
-) -> None:
+def _system_section(doc: Document, params: Params, data_dir: Path, system: str) -> None:
     doc.heading(f"System: {system}")
     try:
         data = a.read_trajectories(a.trajectories_path(data_dir, system), system)
@@ -137,9 +144,13 @@ def _system_section(
     doc.heading("Prediction error", 3)
     dt_model = results[0].metrics["dt_model"]
     curves = {
-        r.name: {"mean": r.per_step["nrmse_mean"], "low": r.per_step["nrmse_ci_low"],
-                 "high": r.per_step["nrmse_ci_high"]}
-        for r in results if "nrmse_mean" in r.per_step
+        r.name: {
+            "mean": r.per_step["nrmse_mean"],
+            "low": r.per_step["nrmse_ci_low"],
+            "high": r.per_step["nrmse_ci_high"],
+        }
+        for r in results
+        if "nrmse_mean" in r.per_step
     }
     if curves:
         doc.figure(
@@ -154,8 +165,10 @@ def _system_section(
         doc.heading("Error by phase", 3)
         names = sorted({p for v in phases.values() for p in v})
         doc.table(["model", *names], [[m, *(v.get(p) for p in names)] for m, v in phases.items()])
-        doc.figure(figs.phase_bars(phases, f"{system}: error by phase"),
-                   f"{system}: normalised RMS error over the samples of each phase.")
+        doc.figure(
+            figs.phase_bars(phases, f"{system}: error by phase"),
+            f"{system}: normalised RMS error over the samples of each phase.",
+        )
     doc.heading("Spectra", 3)
     doc.figure(
         figs.eigenvalues({r.name: r.rollouts.eigenvalues for r in results}, system),
@@ -163,8 +176,10 @@ def _system_section(
     )
     histories = {r.name: r.history for r in results if r.history}
     if histories:
-        doc.figure(figs.training_history(histories, f"{system}: training"),
-                   f"{system}: per-epoch multi-step training and validation loss.")
+        doc.figure(
+            figs.training_history(histories, f"{system}: training"),
+            f"{system}: per-epoch multi-step training and validation loss.",
+        )
 
 
 def results_as_dicts(results: list[ModelResults]) -> dict[str, dict[str, Any]]:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from koopcli.errors import KoopError
 from koopcli.io.artefacts import read_rbf, read_trajectories, require_fresh, write_model
 from koopcli.io.store import write_file_atomic
 from koopcli.models import FitContext, get_model
@@ -26,8 +27,6 @@ def resolve_device(requested: str) -> str:
     import torch
 
     if requested == "cuda" and not torch.cuda.is_available():
-        from koopcli.errors import KoopError
-
         raise KoopError("train.device: cuda requested but torch sees no GPU; use auto or cpu")
     return "cuda" if torch.cuda.is_available() else "cpu"
 
@@ -62,21 +61,24 @@ def run(
     inputs = {"trajectories": data.fingerprint}
     if spec.rbf_set is not None:
         centres = read_rbf(rbf, system)
-        require_fresh(str(rbf), str(trajectories), centres.attrs["inputs"]["trajectories"],
-                      data.fingerprint)
+        require_fresh(
+            str(rbf), str(trajectories), centres.attrs["inputs"]["trajectories"], data.fingerprint
+        )
         features = centres.get(spec.rbf_set)
         inputs["rbf"] = centres.fingerprint
     train = data.train.strided(stride).x
     if train.shape[1] < 2:
-        from koopcli.errors import KoopError
-
-        raise KoopError(f"train.{system}.stride={stride} leaves fewer than 2 samples per trajectory")
+        raise KoopError(
+            f"train.{system}.stride={stride} leaves fewer than 2 samples per trajectory"
+        )
     device = resolve_device(params.train.device) if spec.uses_torch else "cpu"
     fp = fingerprint("train", system, model, params.seed, stride, dump(config), inputs)
     workdir = out.with_name(f".{out.name}.checkpoint")
     estimator = spec.estimator(config)
-    say(f"train {model} on {system}: {train.shape[0]} trajectories x {train.shape[1]} steps"
-        f" (stride {stride}), device {device}")
+    say(
+        f"train {model} on {system}: {train.shape[0]} trajectories x {train.shape[1]} steps"
+        f" (stride {stride}), device {device}"
+    )
     started = time.perf_counter()
     with progress_bar(f"train {system}/{model}", total=1) as advance:
         context = FitContext(

@@ -97,7 +97,7 @@ class StribeckFriction:
             * (1.0 - 2.0 * r * r)
             * np.exp(-r * r)
             / v_st
-            + self.coulomb_force / v_c / np.cosh(v / v_c) ** 2
+            + self.coulomb_force / v_c * (1.0 - np.tanh(v / v_c) ** 2)
             + self.viscous_coefficient
         )
 
@@ -135,7 +135,9 @@ class SlidingBlock(System):
 
     def energy(self, x: np.ndarray) -> np.ndarray:
         """Kinetic plus spring energy, J, of states (..., 2)."""
-        return 0.5 * self.config.mass * x[..., 1] ** 2 + 0.5 * self.config.stiffness * x[..., 0] ** 2
+        return (
+            0.5 * self.config.mass * x[..., 1] ** 2 + 0.5 * self.config.stiffness * x[..., 0] ** 2
+        )
 
     def sample_initial_states(self, n: int, rng: np.random.Generator) -> np.ndarray:
         low = np.array([self.config.position_range[0], self.config.velocity_range[0]])
@@ -173,7 +175,9 @@ class SlidingBlock(System):
             "coulomb_velocity": self.friction.coulomb_velocity,
         }
 
-    def phase_masks(self, x: np.ndarray, per_sample: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    def phase_masks(
+        self, x: np.ndarray, per_sample: dict[str, np.ndarray]
+    ) -> dict[str, np.ndarray]:
         """Sticking (|xdot| < v_c) and sliding samples of true states (n_traj, n_steps, 2)."""
         sticking = np.abs(x[..., 1]) < self.friction.coulomb_velocity
         return {"sticking": sticking, "sliding": ~sticking}

@@ -1,0 +1,71 @@
+"""The sliding block against exact solutions and invariants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from koopcli.systems.block import BlockConfig, SlidingBlock
+
+
+def frictionless(**kw) -> SlidingBlock:
+    return SlidingBlock(
+        BlockConfig(breakaway_force=0.0, coulomb_force=0.0, viscous_coefficient=0.0, **kw)
+    )
+
+
+@pytest.mark.parametrize("method", ["LSODA", "Radau", "BDF"])
+def test_frictionless_block_is_a_harmonic_oscillator(method: str) -> None:
+    block = frictionless(mass=2.0, stiffness=8.0, duration=3.0, dt=0.01, method=method)
+    x0 = np.array([[1.5, -0.7], [-0.2, 1.9]])
+    t = block.config.time_grid()
+    x = block.simulate(x0, t).x
+    w = np.sqrt(8.0 / 2.0)
+    exact_x = x0[:, :1] * np.cos(w * t) + x0[:, 1:] / w * np.sin(w * t)
+    exact_v = -x0[:, :1] * w * np.sin(w * t) + x0[:, 1:] * np.cos(w * t)
+    tol = 1e-5 if method == "LSODA" else 1e-4
+    np.testing.assert_allclose(x[..., 0], exact_x, atol=tol)
+    np.testing.assert_allclose(x[..., 1], exact_v, atol=tol)
+
+
+def test_energy_never_increases_with_friction() -> None:
+    block = SlidingBlock(BlockConfig(duration=3.0, dt=0.01))
+    x0 = block.sample_initial_states(20, np.random.default_rng(3))
+    x = block.simulate(x0, block.config.time_grid()).x
+    energy = block.energy(x)
+    assert np.all(np.diff(energy, axis=1) <= 1e-7 * energy[:, :1])
+    assert np.all(energy[:, -1] < energy[:, 0])
+
+
+def test_data_show_slide_stop_and_stick() -> None:
+    block = SlidingBlock(BlockConfig())
+    x0 = block.sample_initial_states(60, np.random.default_rng(0))
+    x = block.simulate(x0, block.config.time_grid()).x
+    stuck = np.abs(x[:, -1, 1]) < block.friction.coulomb_velocity
+    assert 0.5 < stuck.mean() < 1.0
+    # A stuck block stays where the spring cannot break it free: |k x| <= F_brk.
+    assert np.all(np.abs(block.config.stiffness * x[stuck, -1, 0]) <= block.config.breakaway_force)
+
+
+def test_initial_states_fill_the_box_repeatably() -> None:
+    block = SlidingBlock(BlockConfig(position_range=(-1, 2), velocity_range=(0, 0.5)))
+    a = block.sample_initial_states(500, np.random.default_rng(7))
+    b = block.sample_initial_states(500, np.random.default_rng(7))
+    np.testing.assert_array_equal(a, b)
+    assert a[:, 0].min() >= -1 and a[:, 0].max() <= 2
+    assert a[:, 1].min() >= 0 and a[:, 1].max() <= 0.5
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"mass": -1.0},
+        {"coulomb_force": 6.0, "breakaway_force": 5.0},
+        {"position_range": (1.0, -1.0)},
+        {"dt": 5.0, "duration": 1.0},
+    ],
+)
+def test_bad_physics_refused(bad: dict) -> None:
+    with pytest.raises(ValidationError):
+        BlockConfig(**bad)

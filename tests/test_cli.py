@@ -1,0 +1,144 @@
+"""The koop command line: error paths, the fast --help and an end-to-end run."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+from typer.testing import CliRunner
+
+from koopcli.cli import app
+from koopcli.io.artefacts import read_trajectories
+
+from .conftest import tiny_params_dict
+
+runner = CliRunner()
+
+
+def koop(*args: str):
+    return runner.invoke(app, list(args))
+
+
+def test_help_does_not_import_torch() -> None:
+    code = "import sys, koopcli.cli; sys.exit(3 if 'torch' in sys.modules else 0)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+    out = subprocess.run(
+        [sys.executable, "-m", "koopcli", "--help"], capture_output=True, text=True, check=True
+    )
+    for command in ("simulate", "cluster-rbf", "train", "evaluate", "eval", "report"):
+        assert command in out.stdout
+
+
+def test_bad_params_exit_2_naming_the_field(tmp_path: Path) -> None:
+    raw = tiny_params_dict()
+    raw["simulate"]["block"]["mass"] = -1
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    result = koop("simulate", "--params", str(path), "--data-dir", str(tmp_path))
+    assert result.exit_code == 2
+    assert result.stderr.strip() == (
+        f"error: {path}: simulate.block.mass: Input should be greater than 0 (got -1)"
+    )
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "block").exists()
+
+
+def test_missing_params_file_and_unknown_names(tmp_path: Path, tiny_params: Path) -> None:
+    result = koop("simulate", "--params", str(tmp_path / "none.yaml"))
+    assert result.exit_code == 2 and "params file not found" in result.stderr
+    result = koop("simulate", "--system", "cube", "--params", str(tiny_params))
+    assert result.exit_code == 2 and "unknown system 'cube'" in result.stderr
+    result = koop("train", "--model", "gp", "--params", str(tiny_params))
+    assert result.exit_code == 2 and "unknown model 'gp'" in result.stderr
+
+
+def test_missing_artefact_exit_2_naming_path_and_stage(tmp_path: Path, tiny_params: Path) -> None:
+    result = koop("cluster-rbf", "--params", str(tiny_params), "--data-dir", str(tmp_path))
+    assert result.exit_code == 2
+    assert "trajectories.zarr: not found; run `koop simulate --system block` first" in (
+        result.stderr
+    )
+
+
+def run_pipeline(params: Path, data: Path, reports: Path) -> None:
+    common = ["--params", str(params), "--data-dir", str(data)]
+    steps = [
+        ["simulate", *common],
+        ["cluster-rbf", *common],
+        ["train", "--model", "rbf", *common],
+        ["train", "--model", "rbf_uniform", *common],
+        ["evaluate", "--model", "rbf", *common],
+        ["eval", "--model", "rbf_uniform", *common],
+        ["report", "--params", str(params), "--data-dir", str(data), "--out-dir", str(reports)],
+    ]
+    for step in steps:
+        result = koop(*step)
+        assert result.exit_code == 0, (step, result.output)
+
+
+def test_end_to_end_smoke(tmp_path: Path, tiny_params: Path) -> None:
+    data, reports = tmp_path / "data", tmp_path / "reports"
+    run_pipeline(tiny_params, data, reports)
+    metrics = json.loads((data / "block" / "metrics" / "rbf.json").read_text())
+    assert metrics["n_trajectories"] == 4 and metrics["n_lift"] == 22
+    assert 0 <= metrics["horizons"]["10"]["nrmse"] < 1
+    assert metrics["horizons"]["10"]["ci_low"] <= metrics["horizons"]["10"]["nrmse"]
+    assert set(metrics["phases"]) == {"sticking", "sliding"}
+    csv = (data / "block" / "plots" / "rbf.csv").read_text().splitlines()
+    assert csv[0].startswith("step,nrmse_mean,nrmse_ci_low,nrmse_ci_high")
+    assert len(csv) == 1 + 101
+    html = (reports / "report.html").read_text()
+    assert html.count('src="data:image/png;base64,') >= 5
+    # nothing fetched from outside the file
+    assert not re.search(r'(src|href)="(?!data:)', html)
+    assert "http://" not in html and "https://" not in html
+    md = (reports / "report.md").read_text()
+    assert "| model |" in md and "rbf_uniform" in md
+
+
+def test_seeded_stages_repeat_exactly(tmp_path: Path, tiny_params: Path) -> None:
+    for name in ("a", "b"):
+        assert (
+            koop(
+                "simulate", "--params", str(tiny_params), "--data-dir", str(tmp_path / name)
+            ).exit_code
+            == 0
+        )
+    xa = read_trajectories(tmp_path / "a" / "block" / "trajectories.zarr", "block").train.x
+    xb = read_trajectories(tmp_path / "b" / "block" / "trajectories.zarr", "block").train.x
+    np.testing.assert_array_equal(xa, xb)
+
+
+def test_stale_model_is_refused(tmp_path: Path, tiny_params: Path) -> None:
+    data = tmp_path / "data"
+    common = ["--params", str(tiny_params), "--data-dir", str(data)]
+    for step in (["simulate"], ["cluster-rbf"], ["train"]):
+        assert koop(*step, *common).exit_code == 0
+    raw = tiny_params_dict()
+    raw["seed"] = 1
+    tiny_params.write_text(yaml.safe_dump(raw))
+    assert koop("simulate", *common).exit_code == 0
+    result = koop("evaluate", *common)
+    assert result.exit_code == 2 and "stale" in result.stderr
+
+
+def test_report_lists_missing_models(tmp_path: Path, tiny_params: Path) -> None:
+    data = tmp_path / "data"
+    assert koop("simulate", "--params", str(tiny_params), "--data-dir", str(data)).exit_code == 0
+    result = koop(
+        "report",
+        "--params",
+        str(tiny_params),
+        "--data-dir",
+        str(data),
+        "--out-dir",
+        str(tmp_path / "r"),
+    )
+    assert result.exit_code == 0, result.output
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "missing model" in md and "not evaluated yet" in md
