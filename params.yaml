@@ -18,7 +18,7 @@ simulate:
     breakaway_velocity: 0.1  # v_brk, m/s; v_st = sqrt(2) v_brk, v_c = v_brk / 10
     position_range: [-2.0, 2.0]  # initial x box, m
     velocity_range: [-2.0, 2.0]  # initial xdot box, m/s
-    n_train: 800             # training trajectories (EDMD error falls with more data)
+    n_train: 400             # training trajectories (EDMD error falls with more data)
     n_val: 50                # held-out validation trajectories
     duration: 3.0            # s per trajectory
     dt: 0.01                 # output sample interval, s
@@ -41,9 +41,9 @@ train:
   block:
     stride: 1                # model step = stride * simulate.block.dt
     rbf:
-      ridge: 1.0e-8          # Tikhonov weight relative to mean diag of Z^T Z
+      ridge: 1.0e-10         # Tikhonov weight relative to mean diag of Z^T Z (SVD solve)
     rbf_uniform:
-      ridge: 1.0e-8
+      ridge: 1.0e-10
 
 evaluate:
   confidence: 0.95           # Student-t interval over validation trajectories

@@ -77,7 +77,7 @@ def tiny_config(name: str) -> dict:
         return {}
     return {
         "n_observables": 4,
-        "hidden": [8],
+        "hidden_widths": [8],
         "k": 3,
         "max_epochs": 2,
         "windows_per_epoch": 64,

@@ -25,7 +25,7 @@ class EdmdConfig(ModelConfig):
     """Hyperparameters of EDMD-RBF (``train.<system>.rbf``)."""
 
     ridge: float = Field(
-        1e-8,
+        1e-12,
         ge=0,
         description="Tikhonov weight on K, relative to the mean diagonal of Z^T Z",
     )
@@ -34,16 +34,19 @@ class EdmdConfig(ModelConfig):
 def fit_linear_map(z_now: np.ndarray, z_next: np.ndarray, ridge: float = 0.0) -> np.ndarray:
     """Least-squares ``K`` with ``z_next ~= z_now @ K.T``; both (n_pairs, n_lift).
 
-    With ``ridge > 0`` solves ``(Z^T Z + lam I) K^T = Z^T Z'`` where
-    ``lam = ridge * trace(Z^T Z) / n_lift``; with ``ridge == 0``, plain ``lstsq``.
+    Tikhonov-regularised through the SVD ``Z = U S V^T`` (never the normal equations,
+    whose squared condition number ruins tiny ridges): ``K^T = V diag(s / (s^2 + lam))
+    U^T Z'`` with ``lam = ridge * mean(s^2)``, i.e. relative to the mean diagonal of
+    ``Z^T Z``. ``ridge == 0`` is the minimum-norm least-squares solution.
     """
+    u, s, vt = np.linalg.svd(z_now, full_matrices=False)
+    lam = ridge * float(np.mean(s * s))
     if ridge == 0.0:
-        kt, *_ = np.linalg.lstsq(z_now, z_next, rcond=None)
-        return kt.T
-    gram = z_now.T @ z_now
-    lam = ridge * np.trace(gram) / gram.shape[0]
-    gram[np.diag_indices_from(gram)] += lam
-    kt = np.linalg.solve(gram, z_now.T @ z_next)
+        cutoff = s.max() * max(z_now.shape) * np.finfo(float).eps
+        gain = np.where(s > cutoff, 1.0 / np.where(s > cutoff, s, 1.0), 0.0)
+    else:
+        gain = s / (s * s + lam)
+    kt = vt.T @ (gain[:, None] * (u.T @ z_next))
     return kt.T
 
 
