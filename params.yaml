@@ -2,7 +2,7 @@
 # Units are SI. DVC stages read only the keys they declare (dvc.yaml), so changing e.g.
 # cluster_rbf.block.n_centers reruns cluster-rbf@block and what follows, not simulate.
 seed: 0                      # root seed; each stage derives its own stream from it
-systems: [block]             # systems in the study (block, peg)
+systems: [block, peg]        # systems in the study (block, peg)
 models: [rbf, rbf_uniform]   # model families (rbf, rbf_uniform, dkn, combined)
 
 simulate:
@@ -25,6 +25,37 @@ simulate:
     method: LSODA            # stiff-capable integrator, analytic Jacobian
     rtol: 1.0e-8
     atol: 1.0e-10
+  peg:                       # peg dropped on a 50-degree chamfer (paper sec. V)
+    peg_width: 0.02          # w, m
+    peg_length: 0.06         # L, m; inertia m (w^2 + L^2) / 12
+    peg_mass: 0.1            # kg
+    clearance: 1.0e-3        # hole width - peg width, m (must be > 0)
+    chamfer_width: 5.0e-3    # horizontal extent of each chamfer, A to C, m
+    chamfer_angle_deg: 50.0  # from the horizontal, deg (paper: 50)
+    radius_c: 1.0e-3         # rounding of the hole edge C (Fig. 4), m
+    radius_a: 1.0e-3         # rounding of the chamfer top A, m
+    hole_depth: 0.04         # hole bottom below the top surface, m
+    stiffness: 1.0e6         # viscoelastic contact spring k, N/m
+    damping: 200.0           # contact damper c, N s/m (Kelvin-Voigt, clamped at zero)
+    contact_model: kelvin_voigt   # or hunt_crossley
+    hunt_crossley_damping: 1.5    # alpha, s/m (hunt_crossley only)
+    friction_coefficient: 0.4     # mu in F = mu N along the tangent
+    friction_velocity: 1.0e-3     # tanh regularisation slip speed, m/s
+    gravity: 9.81            # m/s^2 along -y
+    drop_height: [0.002, 0.02]      # landing corner height above the chamfer, m
+    landing_fraction: [0.1, 0.9]    # where above the chamfer, C (0) to A (1)
+    tilt_max_deg: 3.0        # initial tilt in [-3, 3] deg (paper: +-3 deg)
+    xdot_range: [0.0, 0.0]   # initial velocities (dropped from rest by default)
+    ydot_range: [0.0, 0.0]
+    thetadot_range: [0.0, 0.0]
+    n_train: 300             # training drops
+    n_val: 60                # validation drops
+    duration: 0.4            # s per drop
+    dt: 1.0e-4               # output interval, s: an impact spans about 10 samples
+    integrator: fast         # fast (compiled RODAS, all cores) | lsoda | radau (reference)
+    rtol: 1.0e-8
+    atol: 1.0e-10            # on x, y, theta
+    velocity_atol: 1.0e-8    # on the velocities
 
 cluster_rbf:
   block:
@@ -35,6 +66,13 @@ cluster_rbf:
     eps_combined: nearest
     kmeans_n_init: 4
     max_samples: 50000       # training states subsampled for k-means
+  peg:
+    n_centers: 250           # RBF-only model: same lifted size as the combined one
+    n_centers_combined: 50   # combined DKN+RBF (Table I: 50)
+    eps: nearest
+    eps_combined: nearest
+    kmeans_n_init: 2
+    max_samples: 50000
 
 train:
   device: auto               # torch device for dkn/combined: auto | cpu | cuda
@@ -42,6 +80,12 @@ train:
     stride: 1                # model step = stride * simulate.block.dt
     rbf:
       ridge: 1.0e-10         # Tikhonov weight relative to mean diag of Z^T Z (SVD solve)
+    rbf_uniform:
+      ridge: 1.0e-10
+  peg:
+    stride: 5                # model step 0.5 ms: an impact spans a few steps
+    rbf:
+      ridge: 1.0e-10
     rbf_uniform:
       ridge: 1.0e-10
 

@@ -92,3 +92,20 @@ def test_edmd_model_exports_its_rbfs() -> None:
     model = EdmdRbf(EdmdConfig()).fit(x, FitContext(seed=0, rbf=rbf)).model
     assert isinstance(model, EdmdRbfModel)
     assert model.attrs() == {"eps": 0.7, "n_rbf": 2}
+
+
+def test_ridge_path_matches_least_squares_when_well_conditioned() -> None:
+    rng = np.random.default_rng(4)
+    z = rng.normal(size=(500, 8))
+    z_next = rng.normal(size=(500, 8))
+    exact = fit_linear_map(z, z_next, 0.0)
+    np.testing.assert_allclose(fit_linear_map(z, z_next, 1e-12), exact, atol=1e-9)
+    # a large ridge shrinks K towards zero
+    assert np.linalg.norm(fit_linear_map(z, z_next, 10.0)) < 0.2 * np.linalg.norm(exact)
+
+
+def test_round_off_ridge_is_refused() -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="at least 1e-12"):
+        EdmdConfig(ridge=1e-15)

@@ -8,7 +8,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from koopcli.models.base import (
     Estimator,
@@ -27,26 +27,39 @@ class EdmdConfig(ModelConfig):
     ridge: float = Field(
         1e-12,
         ge=0,
-        description="Tikhonov weight on K, relative to the mean diagonal of Z^T Z",
+        description="Tikhonov weight on K, relative to the mean diagonal of Z^T Z; "
+        "0 (exact least squares) or at least 1e-12",
     )
+
+    @field_validator("ridge")
+    @classmethod
+    def _useful_ridge(cls, value: float) -> float:
+        if 0.0 < value < MIN_RIDGE:
+            raise ValueError(f"must be 0 or at least {MIN_RIDGE}; smaller is round-off")
+        return value
+
+
+MIN_RIDGE = 1e-12
+"""Smallest useful relative ridge: below it the Gram route loses double precision."""
 
 
 def fit_linear_map(z_now: np.ndarray, z_next: np.ndarray, ridge: float = 0.0) -> np.ndarray:
     """Least-squares ``K`` with ``z_next ~= z_now @ K.T``; both (n_pairs, n_lift).
 
-    Tikhonov-regularised through the SVD ``Z = U S V^T`` (never the normal equations,
-    whose squared condition number ruins tiny ridges): ``K^T = V diag(s / (s^2 + lam))
-    U^T Z'`` with ``lam = ridge * mean(s^2)``, i.e. relative to the mean diagonal of
-    ``Z^T Z``. ``ridge == 0`` is the minimum-norm least-squares solution.
+    ``ridge == 0``: the minimum-norm least-squares solution through the SVD of ``Z``
+    (exact, slower). ``ridge >= MIN_RIDGE``: Tikhonov through the eigen-decomposition of
+    the Gram matrix, ``K^T = V diag(1 / (w + lam)) V^T Z^T Z'`` with ``Z^T Z = V diag(w)
+    V^T`` and ``lam = ridge * mean(w)`` (relative to the mean diagonal of ``Z^T Z``), about
+    ten times faster for tall data; ``lam`` bounds the condition number it inverts.
     """
-    u, s, vt = np.linalg.svd(z_now, full_matrices=False)
-    lam = ridge * float(np.mean(s * s))
     if ridge == 0.0:
-        cutoff = s.max() * max(z_now.shape) * np.finfo(float).eps
-        gain = np.where(s > cutoff, 1.0 / np.where(s > cutoff, s, 1.0), 0.0)
-    else:
-        gain = s / (s * s + lam)
-    kt = vt.T @ (gain[:, None] * (u.T @ z_next))
+        kt, *_ = np.linalg.lstsq(z_now, z_next, rcond=None)
+        return kt.T
+    if ridge < MIN_RIDGE:
+        raise ValueError(f"ridge={ridge} is below {MIN_RIDGE} (use 0 for exact least squares)")
+    w, v = np.linalg.eigh(z_now.T @ z_now)
+    lam = ridge * float(np.mean(w))
+    kt = v @ ((v.T @ (z_now.T @ z_next)) / (np.maximum(w, 0.0) + lam)[:, None])
     return kt.T
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from koopcli.systems.base import SimulationConfig, SimulationResult, System
 from koopcli.systems.block import SlidingBlock
+from koopcli.systems.peg import Peg
 
 SYSTEMS: dict[str, type[System]] = {
     SlidingBlock.name: SlidingBlock,
+    Peg.name: Peg,
 }
 
 

@@ -1,0 +1,222 @@
+"""Report section of the peg on the chamfer: the outline with drops drawn over it,
+Fig. 5 (samples and k-means centres), Fig. 6 (an example drop and its predictions),
+insertion depths (true distribution, predicted vs true) and the outcome confusion."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.figure import Figure
+
+from koopcli.report import figures as figs
+from koopcli.report.context import SystemContext
+from koopcli.report.document import Document
+from koopcli.systems.peg_geometry import PegGeometry, chamfer_outline
+
+MM = 1e3
+
+
+def lower_corners(geometry: PegGeometry, x: np.ndarray) -> np.ndarray:
+    """Bottom-left and bottom-right peg corners of states (..., 6): shape (..., 2, 2), m."""
+    c, s = np.cos(x[..., 2]), np.sin(x[..., 2])
+    out = np.empty((*x.shape[:-1], 2, 2))
+    for k, side in enumerate((-0.5, 0.5)):
+        bx, by = side * geometry.peg_width, -0.5 * geometry.peg_length
+        out[..., k, 0] = x[..., 0] + c * bx - s * by
+        out[..., k, 1] = x[..., 1] + s * bx + c * by
+    return out
+
+
+def _draw_outline(ax: plt.Axes, geometry: PegGeometry) -> None:
+    for name in ("left", "right", "bottom"):
+        line = chamfer_outline(geometry)[name] * MM
+        ax.plot(line[:, 0], line[:, 1], color="0.55", lw=2.5, zorder=0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+
+
+def _peg_outline(geometry: PegGeometry, state: np.ndarray) -> np.ndarray:
+    w, length = 0.5 * geometry.peg_width, 0.5 * geometry.peg_length
+    body = np.array([[-w, -length], [w, -length], [w, length], [-w, length], [-w, -length]])
+    c, s = np.cos(state[2]), np.sin(state[2])
+    rot = np.array([[c, -s], [s, c]])
+    return (body @ rot.T + state[:2]) * MM
+
+
+def drops_over_outline(geometry: PegGeometry, x: np.ndarray, title: str) -> Figure:
+    """Lower-corner paths of a few drops (n_show, n_steps, 6) over the chamfer outline."""
+    fig, ax = plt.subplots(figsize=(7, 5))
+    _draw_outline(ax, geometry)
+    colours = plt.cm.viridis(np.linspace(0, 0.9, x.shape[0]))
+    for i, col in enumerate(colours):
+        corners = lower_corners(geometry, x[i]) * MM
+        for k in range(2):
+            ax.plot(corners[:, k, 0], corners[:, k, 1], color=col, lw=1)
+        for idx in (0, x.shape[1] - 1):
+            poly = _peg_outline(geometry, x[i, idx])
+            ax.plot(poly[:, 0], poly[:, 1], color=col, lw=0.6, ls="-" if idx else ":")
+    ax.set_ylim(-geometry.hole_depth * MM * 0.6, geometry.peg_length * MM * 1.1)
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
+
+
+def example_prediction(
+    geometry: PegGeometry, t: np.ndarray, true: np.ndarray, predicted: dict[str, np.ndarray]
+) -> Figure:
+    """Fig. 6: one drop (n_steps, 6) and each model's prediction, in space and in time."""
+    fig, (ax, ay) = plt.subplots(1, 2, figsize=(11, 4.5))
+    _draw_outline(ax, geometry)
+    corner = 0 if true[0, 0] < 0 else 1  # the corner that lands on the chamfer first
+    path = lower_corners(geometry, true)[:, corner] * MM
+    ax.plot(path[:, 0], path[:, 1], color="k", lw=2, label="true")
+    for model, x in predicted.items():
+        p = lower_corners(geometry, x)[:, corner] * MM
+        ax.plot(p[:, 0], p[:, 1], color=figs.colour(model), ls="--", label=model)
+    span = np.ptp(path, axis=0).max() + 4
+    centre = path.mean(axis=0)
+    ax.set_xlim(centre[0] - span / 2, centre[0] + span / 2)
+    ax.set_ylim(centre[1] - span / 2, centre[1] + span / 2)
+    ax.set_title("landing corner path")
+    ax.legend(fontsize=8)
+    ay.plot(t, true[:, 1] * MM, color="k", lw=2, label="true y")
+    for model, x in predicted.items():
+        ay.plot(t, x[:, 1] * MM, color=figs.colour(model), ls="--", label=model)
+    ay.set_xlabel("time (s)")
+    ay.set_ylabel("centre-of-mass height y (mm)")
+    ay.set_title("height over time")
+    ay.grid(True, alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def insertion_depths(true_depth: np.ndarray, predicted: dict[str, np.ndarray]) -> Figure:
+    """Histogram of the true depth at first two-point contact, and predicted vs true."""
+    fig, (ah, asc) = plt.subplots(1, 2, figsize=(10, 4))
+    finite = true_depth[np.isfinite(true_depth)] * MM
+    if finite.size:
+        ah.hist(finite, bins=20, color="tab:gray")
+    ah.set_xlabel("insertion depth at first two-point contact (mm)")
+    ah.set_ylabel("drops")
+    ah.set_title(f"true depths ({finite.size} of {true_depth.size} drops reach two-point contact)")
+    ah.title.set_fontsize(9)
+    lim = [0.0, 1.0]
+    for model, depth in predicted.items():
+        both = np.isfinite(depth) & np.isfinite(true_depth)
+        asc.scatter(
+            true_depth[both] * MM,
+            depth[both] * MM,
+            s=12,
+            color=figs.colour(model),
+            label=f"{model} ({both.sum()})",
+        )
+        if both.any():
+            lim = [
+                min(lim[0], (true_depth[both] * MM).min()),
+                max(lim[1], (true_depth[both] * MM).max(), (depth[both] * MM).max()),
+            ]
+    asc.plot(lim, lim, color="k", lw=0.8)
+    asc.set_xlabel("true depth (mm)")
+    asc.set_ylabel("depth detected in the predicted states (mm)")
+    asc.set_title("predicted vs true insertion depth")
+    asc.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def peg_section(doc: Document, ctx: SystemContext) -> None:
+    geometry = PegGeometry.from_attrs(ctx.data.attrs["system_attrs"])
+    inserted = ctx.data.train.per_trajectory.get("inserted")
+    depth = ctx.data.val.per_trajectory.get("insertion_depth")
+    text = (
+        f"{ctx.data.train.x.shape[0]} training and {ctx.data.val.x.shape[0]} validation drops "
+        f"of {ctx.data.attrs['params']['duration']} s sampled at {ctx.data.attrs['dt']} s."
+    )
+    if inserted is not None:
+        text += f" {np.mean(inserted):.0%} of the training drops end inside the hole."
+    text += (
+        f" A two-point contact needs an insertion depth of at least "
+        f"{geometry.min_two_point_depth * MM:.2f} mm."
+    )
+    doc.paragraph(text)
+    show = ctx.example_indices()
+    doc.figure(
+        drops_over_outline(geometry, ctx.data.val.x[show], "Peg: validation drops"),
+        "Peg: lower-corner paths of a few validation drops over the chamfer outline; the peg "
+        "is drawn at release (dotted) and at the end (solid).",
+    )
+    if ctx.rbf is not None:
+        samples = ctx.data.train.x[:, ::10].reshape(-1, 6)
+        centres = {k: ctx.rbf.sets[k].centers for k in ("kmeans", "combined") if k in ctx.rbf.sets}
+        doc.figure(
+            figs.samples_and_centres(
+                samples, centres, (0, 1), ("x (m)", "y (m)"), "Peg: training samples and centres"
+            ),
+            "Peg: training states (red, every 10th sample) and the k-means RBF centres, in the "
+            "(x, y) plane; theta is left out of the picture but used in the clustering (Fig. 5).",
+        )
+        doc.figure(
+            figs.samples_and_centres(
+                samples, centres, (1, 4), ("y (m)", "ydot (m/s)"), "Peg: centres in (y, ydot)"
+            ),
+            "Peg: the same centres in (y, ydot): k-means puts them where the drops spend time, "
+            "close to the contact manifold.",
+        )
+    if not ctx.results:
+        return
+    stride = int(ctx.results[0].rollouts.attrs["stride"])
+    truth = ctx.strided_truth(stride)
+    i = int(show[0])
+    doc.figure(
+        example_prediction(
+            geometry,
+            ctx.results[0].rollouts.t,
+            truth[i],
+            {r.name: r.rollouts.x_pred[i] for r in ctx.results if r.name != "rbf_uniform"},
+        ),
+        f"Peg: validation drop {i}, true (black) and each model's linear prediction from the "
+        "release state (Fig. 6).",
+    )
+    outcomes = {r.name: r.metrics.get("outcomes", {}) for r in ctx.results}
+    if depth is not None:
+        doc.figure(
+            insertion_depths(
+                depth,
+                {
+                    m: np.array([np.nan if v is None else v for v in o["predicted_depth"]])
+                    for m, o in outcomes.items()
+                    if "predicted_depth" in o
+                },
+            ),
+            "Peg: insertion depth at the first two-point contact, true distribution and as "
+            "detected in each model's predicted states (same geometry).",
+        )
+    rows = []
+    for model, o in outcomes.items():
+        if "confusion" in o:
+            c = o["confusion"]
+            rows.append(
+                [
+                    model,
+                    c["true_inserted_pred_inserted"],
+                    c["true_inserted_pred_not"],
+                    c["true_not_pred_inserted"],
+                    c["true_not_pred_not"],
+                    o["accuracy"],
+                    o.get("depth_mae_mm"),
+                ]
+            )
+    if rows:
+        doc.table(
+            [
+                "model",
+                "inserted, predicted inserted",
+                "inserted, predicted not",
+                "not inserted, predicted inserted",
+                "not, predicted not",
+                "accuracy",
+                "depth MAE (mm)",
+            ],
+            rows,
+        )

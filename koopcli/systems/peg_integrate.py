@@ -1,0 +1,200 @@
+"""Integration of many peg drops: the compiled fast path and the scipy reference path.
+
+Fast path: one drop per numba thread (``prange``), each with its own adaptive
+Rosenbrock integrator (:mod:`peg_rodas`; Dormand-Prince, :mod:`peg_dopri`, is kept for
+comparison). Two safeguards shared by both:
+
+* out of contact no step is longer than the output interval (RODAS, in contact, bounds
+  instead how far a step moves the peg): after a long free flight a large step could
+  carry a corner through the rounded tip at C without ever sampling a force;
+* an output interval in which the peg provably cannot touch anything is advanced by
+  the exact ballistic map (what a Runge-Kutta step would return up to round-off).
+
+Reference path: ``scipy.integrate.solve_ivp`` per drop (LSODA or Radau) on the same
+compiled right-hand side, with the analytic Jacobian (scipy's finite differences can
+overflow after a long free flight, where the Jacobian's position columns vanish) and
+the step capped at the output interval.
+
+All kernels are compiled with ``cache=True``. numba's cache does not see edits to a
+callee in another module: after changing ``peg_contact``, ``peg_jacobian``,
+``peg_flight``, ``peg_rodas`` or ``peg_dopri``, delete
+``koopcli/systems/__pycache__/*.nb[ic]`` or the old kernels keep running.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Literal
+
+import numpy as np
+from numba import get_num_threads, njit, prange
+from scipy.integrate import solve_ivp
+
+from koopcli.systems.peg_contact import _rhs
+from koopcli.systems.peg_dopri import _dopri_one
+from koopcli.systems.peg_jacobian import _rhs_jac
+from koopcli.systems.peg_rodas import _rodas_one
+
+FastMethod = Literal["rodas", "dopri5"]
+
+_STATUS_MESSAGES = {
+    2: "it used up max_steps steps",
+    3: "the state became non-finite",
+}
+
+
+class IntegrationError(RuntimeError):
+    """A drop could not be integrated; the message says which and what to change."""
+
+
+@njit(cache=True, parallel=True)
+def _rodas_batch(g, p, x0, t, rtol, atol, max_steps, out, stats, status):
+    for i in prange(x0.shape[0]):
+        status[i] = _rodas_one(g, p, x0[i], t, rtol, atol, max_steps, out[i], stats[i])
+
+
+@njit(cache=True, parallel=True)
+def _dopri_batch(g, p, x0, t, rtol, atol, max_steps, out, stats, status):
+    for i in prange(x0.shape[0]):
+        status[i] = _dopri_one(g, p, x0[i], t, rtol, atol, max_steps, out[i], stats[i])
+
+
+@njit(cache=True)
+def _rhs_new(g, p, y):
+    out = np.empty(6)
+    _rhs(g, p, y, out)
+    return out
+
+
+@njit(cache=True)
+def _jac_new(g, p, y):
+    f = np.empty(6)
+    out = np.empty((6, 6))
+    _rhs_jac(g, p, y, f, out)
+    return out
+
+
+def integrate_fast(
+    g: np.ndarray,
+    p: np.ndarray,
+    x0: np.ndarray,
+    t: np.ndarray,
+    rtol: float,
+    atol: float | np.ndarray,
+    progress: Callable[[int], None] | None = None,
+    method: FastMethod = "rodas",
+    max_steps: int = 2_000_000,
+    stats: np.ndarray | None = None,
+) -> np.ndarray:
+    """Integrate many drops in parallel on all numba threads.
+
+    Parameters
+    ----------
+    g, p : ndarray
+        Geometry (G_N,) and physics (P_N,) arrays.
+    x0 : ndarray, shape (n_traj, 6)
+        Initial states.
+    t : ndarray, shape (n_steps,)
+        Increasing output times, s.
+    rtol : float
+        Relative tolerance of the local error estimate (RMS norm over the state).
+    atol : float or ndarray, shape (6,)
+        Absolute tolerance, SI units of each state component.
+    progress : callable, optional
+        Called with the number of drops just finished, after each chunk.
+    method : {"rodas", "dopri5"}
+        Integrator for each drop.
+    max_steps : int
+        Step budget per drop.
+    stats : ndarray of int64, shape (n_traj, 4), optional
+        Filled with RHS evaluations, accepted steps, rejected steps and ballistic
+        intervals per drop.
+
+    Returns
+    -------
+    ndarray, shape (n_traj, n_steps, 6)
+    """
+    batch = {"rodas": _rodas_batch, "dopri5": _dopri_batch}[method]
+    atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=np.float64), (6,)))
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    n_traj = x0.shape[0]
+    out = np.empty((n_traj, t.shape[0], 6))
+    st = np.zeros((n_traj, 4), dtype=np.int64)
+    status = np.zeros(n_traj, dtype=np.int64)
+    # A few drops per thread per call: progress reports without idling threads long.
+    chunk = max(1, 4 * get_num_threads())
+    for lo in range(0, n_traj, chunk):
+        hi = min(n_traj, lo + chunk)
+        batch(g, p, x0[lo:hi], t, rtol, atol, max_steps, out[lo:hi], st[lo:hi], status[lo:hi])
+        bad = np.flatnonzero(status[lo:hi])
+        if bad.size:
+            i = lo + int(bad[0])
+            raise IntegrationError(
+                f"peg drop {i} (x0={x0[i].tolist()}) failed: "
+                f"{_STATUS_MESSAGES[int(status[i])]}; lower stiffness, raise "
+                "friction_velocity or loosen rtol/atol"
+            )
+        if progress is not None:
+            progress(hi - lo)
+    if stats is not None:
+        stats[...] = st
+    return out
+
+
+def integrate_reference(
+    g: np.ndarray,
+    p: np.ndarray,
+    x0: np.ndarray,
+    t: np.ndarray,
+    method: str,
+    rtol: float,
+    atol: float | np.ndarray,
+    progress: Callable[[int], None] | None = None,
+    nfev: np.ndarray | None = None,
+) -> np.ndarray:
+    """Integrate each drop with ``scipy.integrate.solve_ivp`` (slow; for checking).
+
+    Parameters
+    ----------
+    method : {"LSODA", "Radau", "BDF"}
+        Passed to ``solve_ivp``.
+    nfev : ndarray, shape (n_traj,), optional
+        Filled with right-hand-side evaluations per drop.
+
+    Other parameters and the return value are as for :func:`integrate_fast`.
+    """
+    x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    out = np.empty((x0.shape[0], t.shape[0], 6))
+    max_step = float(np.min(np.diff(t)))
+
+    def fun(_t: float, y: np.ndarray) -> np.ndarray:
+        return _rhs_new(g, p, y)
+
+    def jac(_t: float, y: np.ndarray) -> np.ndarray:
+        return _jac_new(g, p, y)
+
+    for i, y0 in enumerate(x0):
+        sol = solve_ivp(
+            fun,
+            (float(t[0]), float(t[-1])),
+            y0,
+            method=method,
+            t_eval=t,
+            rtol=rtol,
+            atol=np.broadcast_to(np.asarray(atol, dtype=np.float64), (6,)),
+            max_step=max_step,
+            jac=jac,
+        )
+        if not sol.success:
+            raise IntegrationError(
+                f"peg drop {i} failed in solve_ivp({method}): {sol.message}; "
+                "try integrator='lsoda' or loosen rtol/atol"
+            )
+        out[i] = sol.y.T
+        if nfev is not None:
+            nfev[i] = sol.nfev
+        if progress is not None:
+            progress(1)
+    return out
