@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from typer.testing import CliRunner
 
@@ -142,3 +143,46 @@ def test_report_lists_missing_models(tmp_path: Path, tiny_params: Path) -> None:
     assert result.exit_code == 0, result.output
     md = (tmp_path / "r" / "report.md").read_text()
     assert "missing model" in md and "not evaluated yet" in md
+
+
+def test_peg_runs_the_same_pipeline(tmp_path: Path) -> None:
+    raw = tiny_params_dict()
+    raw["systems"] = ["peg"]
+    raw["models"] = ["rbf"]
+    raw["simulate"] = {"peg": {"n_train": 6, "n_val": 3, "duration": 0.1, "dt": 1e-4}}
+    raw["cluster_rbf"] = {"peg": {"n_centers": 15, "n_centers_combined": 5, "kmeans_n_init": 1}}
+    raw["train"] = {"device": "cpu", "peg": {"stride": 5}}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(raw))
+    data = tmp_path / "data"
+    common = ["--system", "peg", "--params", str(params), "--data-dir", str(data)]
+    for step in (["simulate"], ["cluster-rbf"], ["train"], ["evaluate"]):
+        result = koop(*step, *common)
+        assert result.exit_code == 0, (step, result.output)
+    traj = read_trajectories(data / "peg" / "trajectories.zarr", "peg")
+    assert traj.train.per_sample["contact"].dtype == np.int8
+    assert traj.val.per_trajectory["inserted"].dtype == bool
+    assert "peg_width" in traj.attrs["system_attrs"]
+    metrics = json.loads((data / "peg" / "metrics" / "rbf.json").read_text())
+    assert metrics["n_steps"] == 200 and metrics["dt_model"] == pytest.approx(5e-4)
+    assert set(metrics["phases"]) == {"free_flight", "in_contact", "after_first_impact"}
+    assert sum(metrics["outcomes"]["confusion"].values()) == 3
+    result = koop(
+        "report", "--params", str(params), "--data-dir", str(data), "--out-dir", str(tmp_path / "r")
+    )
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "r" / "report.html").read_text().count("data:image/png;base64,") >= 6
+
+
+def test_bad_peg_physics_exit_2(tmp_path: Path) -> None:
+    raw = tiny_params_dict()
+    raw["systems"] = ["peg"]
+    raw["simulate"] = {"peg": {"clearance": -0.001, "chamfer_angle_deg": 95}}
+    raw["cluster_rbf"] = {"peg": {}}
+    raw["train"] = {"peg": {}}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(raw))
+    result = koop("simulate", "--system", "peg", "--params", str(params))
+    assert result.exit_code == 2
+    assert "simulate.peg.clearance" in result.stderr
+    assert "simulate.peg.chamfer_angle_deg" in result.stderr
