@@ -69,7 +69,7 @@ cluster_rbf:
   peg:
     n_centers: 250           # RBF-only model: same lifted size as the combined one
     n_centers_combined: 50   # combined DKN+RBF (Table I: 50)
-    eps: nearest
+    eps: 2.0                 # swept 0.3..4 (rule 'nearest' gives 0.63): best long-horizon
     eps_combined: nearest
     kmeans_n_init: 2
     max_samples: 50000

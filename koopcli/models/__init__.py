@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from koopcli.models.base import Estimator, FitContext, FitResult, KoopmanModel, ModelConfig
+from koopcli.models.combined import Combined, CombinedModel
+from koopcli.models.dkn import Dkn, DknModel
 from koopcli.models.edmd import EdmdRbf, EdmdRbfModel
 
 RbfSet = str
@@ -30,6 +32,14 @@ MODELS: dict[str, ModelSpec] = {
     "rbf": ModelSpec(EdmdRbf, EdmdRbfModel, "kmeans", "EDMD on k-means-placed Gaussian RBFs"),
     "rbf_uniform": ModelSpec(
         EdmdRbf, EdmdRbfModel, "uniform", "EDMD on RBFs drawn uniformly in the data box"
+    ),
+    "dkn": ModelSpec(Dkn, DknModel, None, "Deep Koopman Network, eq. (4)", uses_torch=True),
+    "combined": ModelSpec(
+        Combined,
+        CombinedModel,
+        "combined",
+        "DKN with the fixed k-means RBFs in the lift, eq. (4) with gamma_RBF",
+        uses_torch=True,
     ),
 }
 
