@@ -8,6 +8,7 @@ stages:
       cmd: koop simulate --system ${item}
       deps:
         - koopcli/systems
+        - koopcli/seeding.py
         - koopcli/stages/simulate.py
       params:
         - seed
@@ -22,6 +23,7 @@ stages:
       deps:
         - data/${item}/trajectories.zarr
         - koopcli/observables
+        - koopcli/seeding.py
         - koopcli/stages/cluster_rbf.py
       params:
         - seed
@@ -38,6 +40,8 @@ stages:
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/rbf.zarr
       - koopcli/models
+      - koopcli/observables
+      - koopcli/seeding.py
       - koopcli/stages/train.py
     params:
       - seed
@@ -59,6 +63,9 @@ stages:
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.model}.zarr
       - koopcli/metrics.py
+      - koopcli/models
+      - koopcli/observables
+      - koopcli/systems
       - koopcli/stages/evaluate.py
     params:
       - evaluate

@@ -52,8 +52,12 @@ def user_errors(func: F) -> F:
             return func(*args, **kwargs)
         except KoopError as exc:
             _fail(str(exc))
+        except OSError as exc:
+            # unwritable or missing folders, a file where a folder should be, a full disk
+            where = exc.filename or "(a path)"
+            _fail(f"{where}: {exc.strerror or exc}; check the paths given (--data-dir, --out)")
         except KeyboardInterrupt:
-            print("interrupted; artefacts on disk are unchanged", file=sys.stderr)
+            print("interrupted; completed artefacts were left as they were", file=sys.stderr)
             raise typer.Exit(130) from None
 
     return wrapper  # type: ignore[return-value]

@@ -19,5 +19,9 @@ class ArtefactError(KoopError):
     """An artefact is missing, corrupt, stale or of the wrong shape."""
 
 
+class SimulationError(KoopError):
+    """The integrator could not finish a trajectory with the given settings."""
+
+
 class TrainingDivergedError(KoopError):
     """Training produced a NaN or exploding loss; nothing was written."""

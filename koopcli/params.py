@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
 
@@ -21,9 +20,11 @@ from koopcli.errors import ParamsError
 from koopcli.models import MODELS
 from koopcli.systems import SYSTEMS
 
+STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
 
 
 class ClusterRbfConfig(_Strict):
@@ -81,7 +82,7 @@ def _section_per_system(
     name: str, config_of: dict[str, type[BaseModel]], doc: str
 ) -> type[BaseModel]:
     fields: dict[str, Any] = {key: (cfg | None, None) for key, cfg in config_of.items()}
-    model = create_model(name, __config__=ConfigDict(extra="forbid", frozen=True), **fields)
+    model = create_model(name, __config__=STRICT, **fields)
     model.__doc__ = doc
     return model
 
@@ -95,9 +96,7 @@ def _train_system_section() -> type[BaseModel]:
     }
     for key, spec in MODELS.items():
         fields[key] = (spec.estimator.Config, spec.estimator.Config())
-    return create_model(
-        "TrainSystemParams", __config__=ConfigDict(extra="forbid", frozen=True), **fields
-    )
+    return create_model("TrainSystemParams", __config__=STRICT, **fields)
 
 
 SimulateParams = _section_per_system(
@@ -121,9 +120,7 @@ def _train_section() -> type[BaseModel]:
         )
     }
     fields.update({key: (TrainSystemParams | None, None) for key in SYSTEMS})
-    model = create_model(
-        "TrainParams", __config__=ConfigDict(extra="forbid", frozen=True), **fields
-    )
+    model = create_model("TrainParams", __config__=STRICT, **fields)
     model.__doc__ = "``train``: torch device plus one block per system."
     return model
 
@@ -209,22 +206,18 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
         raise ParamsError(format_validation_error(source, exc)) from None
 
 
-@lru_cache(maxsize=8)
-def _load_cached(path: str, mtime_ns: int) -> Params:
-    text = Path(path).read_text()
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ParamsError(f"{path}: not valid YAML: {exc}".replace("\n", " ")) from None
-    return parse_params(raw, path)
-
-
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate params.yaml; ``ParamsError`` names the file and each bad field."""
     p = Path(path)
     if not p.is_file():
         raise ParamsError(f"{p}: params file not found")
-    return _load_cached(str(p), p.stat().st_mtime_ns)
+    try:
+        raw = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParamsError(f"{p}: cannot be read ({exc})") from None
+    except yaml.YAMLError as exc:
+        raise ParamsError(f"{p}: not valid YAML: {exc}".replace("\n", " ")) from None
+    return parse_params(raw, str(p))
 
 
 def fingerprint(*parts: Any) -> str:

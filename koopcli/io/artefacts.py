@@ -21,12 +21,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from koopcli.errors import ArtefactError
 from koopcli.io.store import Artefact, open_group, write_group
 from koopcli.models import ModelSpec
 from koopcli.models.base import KoopmanModel
 from koopcli.observables.rbf import RbfFeatures, StateScaling
+from koopcli.systems import System, get_system
 
 MAIN_RBF_SET = "kmeans"
 
@@ -93,6 +95,19 @@ class TrajectorySet:
         return str(self.attrs["fingerprint"])
 
 
+def build_system(data: TrajectorySet) -> System:
+    """The system that made ``data``, rebuilt from the params stored with it."""
+    system = str(data.attrs["system"])
+    cls = get_system(system)
+    try:
+        return cls(cls.Config.model_validate(data.attrs["params"]))
+    except ValidationError as exc:
+        raise ArtefactError(
+            f"{data.path}: its stored params no longer validate ({exc.error_count()} errors); "
+            f"rerun `koop simulate --system {system}`"
+        ) from None
+
+
 def _split_tree(split: Split) -> dict[str, Any]:
     tree: dict[str, Any] = {"t": split.t, "x": split.x}
     tree.update(split.per_sample)
@@ -112,19 +127,27 @@ def write_trajectories(path: Path, train: Split, val: Split, attrs: dict[str, An
 def read_trajectories(path: Path, system: str) -> TrajectorySet:
     made_by = f"`koop simulate --system {system}`"
     art = open_group(path, "trajectories", made_by)
-    if art.attr("system") != system:
+    if art.attr("system", str) != system:
         raise art.corrupt(f"holds system {art.attr('system')!r}, not {system!r}")
-    n_state = len(art.attr("state_names"))
+    n_state = len(art.attr("state_names", list))
+    art.attr("state_units", list)
+    art.attr("dt", (int, float))
+    art.attr("params", dict)
+    art.attr("fingerprint", str)
     splits = {}
     for name in ("train", "val"):
         t = art.array(f"{name}/t", ndim=1, dtype_kind="f")
         x = art.array(f"{name}/x", ndim=3, dtype_kind="f")
         if x.shape[1] != t.shape[0] or x.shape[2] != n_state:
             raise art.corrupt(f"{name}/x has shape {x.shape}, t has {t.shape[0]} steps")
-        per_sample = {k: art.array(f"{name}/{k}", ndim=2) for k in art.attr("per_sample")}
-        per_traj = {k: art.array(f"{name}/{k}", ndim=1) for k in art.attr("per_trajectory")}
+        per_sample = {k: art.array(f"{name}/{k}", ndim=2) for k in art.attr("per_sample", list)}
+        per_traj = {
+            k: art.array(f"{name}/{k}", ndim=1) for k in art.attr("per_trajectory", list)
+        }
+        for key, value in {**per_sample, **per_traj}.items():
+            if value.shape != x.shape[: value.ndim]:
+                raise art.corrupt(f"{name}/{key} has shape {value.shape}, x has {x.shape}")
         splits[name] = Split(t, x, per_sample, per_traj)
-    art.attr("fingerprint")
     return TrajectorySet(path, splits["train"], splits["val"], art.attrs)
 
 
@@ -167,20 +190,26 @@ def write_rbf(path: Path, sets: dict[str, RbfFeatures], attrs: dict[str, Any]) -
 
 def read_rbf(path: Path, system: str) -> RbfSets:
     art = open_group(path, "rbf", f"`koop cluster-rbf --system {system}`")
-    if art.attr("system") != system:
+    art.attr("fingerprint", str)
+    art.attr("inputs", dict)
+    if art.attr("system", str) != system:
         raise art.corrupt(f"holds system {art.attr('system')!r}, not {system!r}")
     mean = art.array("scale_mean", ndim=1, dtype_kind="f")
     std = art.array("scale_std", ndim=1, dtype_kind="f")
     scaling = StateScaling(mean=mean, std=std)
+    if std.shape != mean.shape or np.any(std <= 0):
+        raise art.corrupt("scale_std must match scale_mean and be positive")
     sets = {}
-    for name in art.attr("sets"):
+    for name in art.attr("sets", list):
         key = "centers" if name == MAIN_RBF_SET else f"centers_{name}"
         eps_key = "eps" if name == MAIN_RBF_SET else f"eps_{name}"
         centers = art.array(key, ndim=2, dtype_kind="f")
         if centers.shape[1] != mean.shape[0]:
             raise art.corrupt(f"{key} has shape {centers.shape}, scaling has {mean.shape[0]}")
-        sets[name] = RbfFeatures(centers=centers, scaling=scaling, eps=float(art.attr(eps_key)))
-    art.attr("fingerprint")
+        eps = float(art.attr(eps_key, (int, float)))
+        if not eps > 0:
+            raise art.corrupt(f"attribute {eps_key!r} must be positive, got {eps}")
+        sets[name] = RbfFeatures(centers=centers, scaling=scaling, eps=eps)
     return RbfSets(path, sets, art.attrs)
 
 
@@ -200,6 +229,11 @@ class LoadedModel:
 
 def read_model(path: Path, system: str, name: str, spec: ModelSpec) -> LoadedModel:
     art = _open_model(path, system, name)
+    for key, kind in (("inputs", dict), ("stride", int), ("dt_model", (int, float)),
+                      ("fit_seconds", (int, float)), ("fingerprint", str), ("model_attrs", dict)):
+        art.attr(key, kind)
+    if "trajectories" not in art.attrs["inputs"]:
+        raise art.corrupt("attribute 'inputs' does not name its trajectories")
     arrays = {key: art.array(key) for key in art.group.array_keys()}
     for key in ("K", "C"):
         if key not in arrays or arrays[key].ndim != 2:
@@ -214,7 +248,7 @@ def read_model(path: Path, system: str, name: str, spec: ModelSpec) -> LoadedMod
 def _open_model(path: Path, system: str, name: str) -> Artefact:
     art = open_group(path, "model", f"`koop train --system {system} --model {name}`")
     for key, want in (("system", system), ("model", name)):
-        if art.attr(key) != want:
+        if art.attr(key, str) != want:
             raise art.corrupt(f"holds {key} {art.attr(key)!r}, not {want!r}")
     return art
 
@@ -245,6 +279,8 @@ class EvalRollouts:
 
 def read_eval(path: Path, system: str, model: str) -> EvalRollouts:
     art = open_group(path, "eval", f"`koop evaluate --system {system} --model {model}`")
+    art.attr("inputs", dict)
+    art.attr("stride", int)
     x_pred = art.array("x_pred", ndim=3, dtype_kind="f")
     t = art.array("t", ndim=1, dtype_kind="f")
     if x_pred.shape[1] != t.shape[0]:

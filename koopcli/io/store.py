@@ -8,6 +8,7 @@ plain JSON. Arrays are chunked along their first axis into pieces of about
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import uuid
@@ -36,11 +37,22 @@ def _chunks(array: np.ndarray) -> tuple[int, ...]:
     return (rows, *(max(1, n) for n in array.shape[1:]))
 
 
+def _finite_or_none(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
 def _json_plain(attrs: Mapping[str, Any]) -> dict[str, Any]:
-    # Round-trip through json so numpy scalars or tuples fail here, not inside zarr.
+    # Round-trip through strict JSON so numpy integers fail here, not inside zarr, and
+    # inf/NaN (which strict readers reject) become null.
     try:
-        return json.loads(json.dumps(attrs, allow_nan=True))
-    except TypeError as exc:
+        return json.loads(json.dumps(_finite_or_none(dict(attrs)), allow_nan=False))
+    except (TypeError, ValueError) as exc:
         raise TypeError(f"artefact attributes must be plain JSON: {exc}") from None
 
 
@@ -65,7 +77,11 @@ def _swap_in(path: Path) -> Iterator[Path]:
         if path.exists():
             old = path.with_name(f".{path.name}.old-{tag}")
             os.replace(path, old)
-            os.replace(tmp, path)
+            try:
+                os.replace(tmp, path)
+            except BaseException:
+                os.replace(old, path)
+                raise
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, path)
@@ -132,6 +148,8 @@ class Artefact:
             node = self.group[name]
         except KeyError:
             raise self.corrupt(f"has no array {name!r}") from None
+        except Exception as exc:  # noqa: BLE001 - broken metadata of any kind
+            raise self.corrupt(f"array {name!r} has unreadable metadata ({exc})") from None
         if not isinstance(node, zarr.Array):
             raise self.corrupt(f"{name!r} is not an array")
         try:
@@ -144,17 +162,14 @@ class Artefact:
             raise self.corrupt(f"array {name!r} has dtype {value.dtype}")
         return value
 
-    def has(self, name: str) -> bool:
-        try:
-            self.group[name]
-        except KeyError:
-            return False
-        return True
-
-    def attr(self, name: str) -> Any:
+    def attr(self, name: str, kind: type | tuple[type, ...] | None = None) -> Any:
+        """Attribute ``name``, checked to exist and (if given) to be of type ``kind``."""
         if name not in self.attrs:
             raise self.corrupt(f"has no attribute {name!r}")
-        return self.attrs[name]
+        value = self.attrs[name]
+        if kind is not None and not isinstance(value, kind):
+            raise self.corrupt(f"attribute {name!r} has the wrong type ({value!r})")
+        return value
 
     def corrupt(self, why: str) -> ArtefactError:
         return ArtefactError(f"{self.path}: {why}; rerun {self.made_by} to remake it")

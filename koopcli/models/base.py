@@ -31,7 +31,7 @@ def state_output_map(n_state: int, n_lift: int) -> np.ndarray:
 class ModelConfig(BaseModel):
     """Base of every model family's hyperparameters (``train.<system>.<model>``)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 @dataclass(frozen=True)

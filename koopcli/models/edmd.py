@@ -103,6 +103,16 @@ class EdmdRbfModel(KoopmanModel):
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> EdmdRbfModel:
+        centers, mean = arrays["centers"], arrays["scale_mean"]
+        n_state = mean.shape[0]
+        if (
+            centers.ndim != 2
+            or centers.shape[1] != n_state
+            or arrays["scale_std"].shape != mean.shape
+            or arrays["K"].shape[0] != n_state + centers.shape[0]
+            or arrays["C"].shape[0] != n_state
+        ):
+            raise ValueError("K, C, centers and scaling have inconsistent shapes")
         rbf = RbfFeatures(
             centers=arrays["centers"],
             scaling=StateScaling(mean=arrays["scale_mean"], std=arrays["scale_std"]),

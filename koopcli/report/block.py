@@ -7,10 +7,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from koopcli.io.artefacts import build_system
 from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
-from koopcli.systems.block import BlockConfig, SlidingBlock
+from koopcli.systems.block import SlidingBlock
 
 
 def friction_law(block: SlidingBlock) -> Figure:
@@ -39,7 +40,8 @@ def friction_law(block: SlidingBlock) -> Figure:
 
 
 def block_section(doc: Document, ctx: SystemContext) -> None:
-    block = SlidingBlock(BlockConfig.model_validate(ctx.data.attrs["params"]))
+    block = build_system(ctx.data)
+    assert isinstance(block, SlidingBlock)
     doc.figure(friction_law(block), "Block: the friction law of eq. (6) (Fig. 9).")
     stuck = np.abs(ctx.data.train.x[:, -1, 1]) < block.friction.coulomb_velocity
     doc.paragraph(

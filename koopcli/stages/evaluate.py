@@ -16,12 +16,18 @@ from typing import Any
 import numpy as np
 
 from koopcli import metrics as m
-from koopcli.io.artefacts import read_model, read_trajectories, require_fresh, write_eval
+from koopcli.errors import KoopError
+from koopcli.io.artefacts import (
+    build_system,
+    read_model,
+    read_trajectories,
+    require_fresh,
+    write_eval,
+)
 from koopcli.io.store import write_file_atomic
 from koopcli.models import get_model
 from koopcli.models.base import KoopmanModel
 from koopcli.params import EvaluateConfig, Params, dump
-from koopcli.systems import get_system
 
 
 def time_rollout(model: KoopmanModel, x0: np.ndarray, n_steps: int, repeats: int) -> float:
@@ -47,8 +53,6 @@ def summarise(
     rmse = m.rmse_per_state(pred, true)
     horizons: dict[str, Any] = {}
     for h in config.horizons:
-        if h > pred.shape[1] - 1:
-            continue
         ci = m.t_interval(m.horizon_rmse(nerr, h), config.confidence)
         horizons[str(h)] = {
             "nrmse": m.finite_or_none(ci.mean),
@@ -96,13 +100,19 @@ def run(
     val = data.val.strided(stride)
     true = val.x
     n_steps = true.shape[1] - 1
+    too_long = [h for h in config.horizons if h > n_steps]
+    if too_long:
+        raise KoopError(
+            f"evaluate.horizons: {too_long} exceed the {n_steps} model steps of the {system} "
+            f"validation runs (duration / dt / stride); lower them or lengthen the runs"
+        )
     pred = loaded.model.rollout(true[:, 0], n_steps)
     train_states = data.train.x.reshape(-1, true.shape[-1])
     std = np.where(train_states.std(axis=0) > 0, train_states.std(axis=0), 1.0)
     state_names = list(data.attrs["state_names"])
     summary, per_step_csv = summarise(pred, true, std, config, state_names)
 
-    sim = get_system(system)(get_system(system).Config.model_validate(data.attrs["params"]))
+    sim = build_system(data)
     nerr = m.normalised_error(pred, true, std)
     phases = {}
     for name, mask in sim.phase_masks(true, val.per_sample).items():

@@ -24,15 +24,33 @@ from koopcli.report import figures as figs
 from koopcli.report.document import Document
 from koopcli.report.summary import best_model_paragraph
 
+REQUIRED_METRICS = (
+    "horizons",
+    "confidence",
+    "interval",
+    "n_trajectories",
+    "n_lift",
+    "parameter_count",
+    "spectral_radius",
+    "n_eig_outside_unit_circle",
+    "fit_seconds",
+    "rollout_seconds_per_step",
+    "dt_model",
+    "phases",
+    "model_fingerprint",
+)
+
 
 def _code_version() -> str:
+    """koopcli's version and the git commit of its source (``-dirty`` if edited)."""
     try:
         commit = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
+            ["git", "describe", "--always", "--dirty"],
             capture_output=True,
             text=True,
             timeout=5,
             check=True,
+            cwd=Path(__file__).resolve().parent,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         commit = "unknown"
@@ -49,17 +67,29 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     return {name: np.asarray(table[name]) for name in table.dtype.names}
 
 
-def _load_model_results(data_dir: Path, system: str, model: str) -> ModelResults | str:
+def _load_model_results(data_dir: Path, data: a.TrajectorySet, model: str) -> ModelResults | str:
+    """The model's evaluation, or why it cannot be shown (missing, unreadable, stale)."""
+    system = str(data.attrs["system"])
     metrics_file = a.metrics_path(data_dir, system, model)
     if not metrics_file.is_file():
         return f"not evaluated yet ({metrics_file} missing)"
     try:
         metrics = json.loads(metrics_file.read_text())
         rollouts = a.read_eval(a.eval_path(data_dir, system, model), system, model)
-    except (json.JSONDecodeError, ArtefactError) as exc:
+        per_step = _read_csv(a.plots_path(data_dir, system, model))
+        history = _read_csv(a.history_path(data_dir, system, model))
+    except (OSError, ValueError, ArtefactError) as exc:
         return f"unreadable ({exc})"
-    per_step = _read_csv(a.plots_path(data_dir, system, model))
-    history = _read_csv(a.history_path(data_dir, system, model))
+    missing = [key for key in REQUIRED_METRICS if key not in metrics]
+    if missing:
+        return f"unreadable ({metrics_file} lacks {', '.join(missing)}); rerun koop evaluate"
+    stale = (
+        rollouts.attrs["inputs"].get("trajectories") != data.fingerprint
+        or rollouts.attrs["inputs"].get("model") != metrics["model_fingerprint"]
+        or rollouts.x_pred.shape[0] != data.val.x.shape[0]
+    )
+    if stale:
+        return "stale (made from other data or another model); rerun koop evaluate"
     return ModelResults(model, metrics, per_step, rollouts, history)
 
 
@@ -94,6 +124,7 @@ def _model_tables(doc: Document, results: list[ModelResults]) -> None:
             "fit time (s)",
             "rollout (us/step)",
             "model dt (s)",
+            "model fingerprint",
         ],
         [
             [
@@ -105,6 +136,7 @@ def _model_tables(doc: Document, results: list[ModelResults]) -> None:
                 r.metrics["fit_seconds"],
                 1e6 * r.metrics["rollout_seconds_per_step"],
                 r.metrics["dt_model"],
+                r.metrics["model_fingerprint"],
             ]
             for r in results
         ],
@@ -129,7 +161,7 @@ def _system_section(doc: Document, params: Params, data_dir: Path, system: str) 
     results: list[ModelResults] = []
     missing: list[tuple[str, str]] = []
     for model in params.models:
-        loaded = _load_model_results(data_dir, system, model)
+        loaded = _load_model_results(data_dir, data, model)
         if isinstance(loaded, str):
             missing.append((model, loaded))
         else:

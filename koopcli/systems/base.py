@@ -23,7 +23,7 @@ ProgressCallback = Callable[[int], None]
 class SimulationConfig(BaseModel):
     """Sampling settings shared by every system (``simulate.<system>`` in params.yaml)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     n_train: int = Field(200, gt=0, description="training trajectories")
     n_val: int = Field(50, gt=0, description="held-out validation trajectories")

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import Field, model_validator
 from scipy.integrate import solve_ivp
 
+from koopcli.errors import SimulationError
 from koopcli.systems.base import ProgressCallback, SimulationConfig, SimulationResult, System
 
 GRAVITY = 9.81  # m/s^2, used only to express friction defaults as multiples of m g
@@ -163,7 +164,10 @@ class SlidingBlock(System):
                 max_step=max_step,
             )
             if not sol.success:
-                raise RuntimeError(f"block trajectory {i} from {state0} failed: {sol.message}")
+                raise SimulationError(
+                    f"simulate.block: trajectory {i} from {state0.tolist()} failed "
+                    f"({sol.message}); try another simulate.block.method or a looser rtol"
+                )
             out[i] = sol.y.T
             if progress is not None:
                 progress(1)
