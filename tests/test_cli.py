@@ -186,3 +186,40 @@ def test_bad_peg_physics_exit_2(tmp_path: Path) -> None:
     assert result.exit_code == 2
     assert "simulate.peg.clearance" in result.stderr
     assert "simulate.peg.chamfer_angle_deg" in result.stderr
+
+
+def test_data_dir_that_is_a_file_exit_2(tmp_path: Path, tiny_params: Path) -> None:
+    blocker = tmp_path / "data"
+    blocker.write_text("not a folder")
+    result = koop("simulate", "--params", str(tiny_params), "--data-dir", str(blocker))
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: ") and "Traceback" not in result.output
+    assert blocker.read_text() == "not a folder"
+
+
+def test_horizon_longer_than_the_rollout_exit_2(tmp_path: Path, tiny_params: Path) -> None:
+    data = tmp_path / "data"
+    common = ["--params", str(tiny_params), "--data-dir", str(data)]
+    for step in (["simulate"], ["cluster-rbf"], ["train"]):
+        assert koop(*step, *common).exit_code == 0
+    raw = tiny_params_dict()
+    raw["evaluate"]["horizons"] = [10, 500]
+    tiny_params.write_text(yaml.safe_dump(raw))
+    result = koop("evaluate", *common)
+    assert result.exit_code == 2
+    assert "evaluate.horizons: [500] exceed the 100 model steps" in result.stderr
+    assert not (data / "block" / "metrics" / "rbf.json").exists()
+
+
+def test_corrupt_model_attributes_exit_2(tmp_path: Path, tiny_params: Path) -> None:
+    import zarr
+
+    data = tmp_path / "data"
+    common = ["--params", str(tiny_params), "--data-dir", str(data)]
+    for step in (["simulate"], ["cluster-rbf"], ["train"]):
+        assert koop(*step, *common).exit_code == 0
+    group = zarr.open_group(str(data / "block" / "models" / "rbf.zarr"), mode="r+")
+    del group.attrs["stride"]
+    result = koop("evaluate", *common)
+    assert result.exit_code == 2
+    assert "rbf.zarr: has no attribute 'stride'; rerun `koop train" in result.stderr
