@@ -3,7 +3,7 @@
 # cluster_rbf.block.n_centers reruns cluster-rbf@block and what follows, not simulate.
 seed: 0                      # root seed; each stage derives its own stream from it
 systems: [block, peg]        # systems in the study (block, peg)
-models: [rbf, rbf_uniform]   # model families (rbf, rbf_uniform, dkn, combined)
+models: [rbf, rbf_uniform, dkn, combined]   # model families in the study
 
 simulate:
   block:                     # sliding block on a spring, Stribeck friction (paper sec. VI)
@@ -82,12 +82,78 @@ train:
       ridge: 1.0e-10         # Tikhonov weight relative to mean diag of Z^T Z (SVD solve)
     rbf_uniform:
       ridge: 1.0e-10
+    dkn:                     # Deep Koopman Network: z = [x, g(x)], K learned (eq. 4)
+      n_observables: 1000    # the paper's 1000-observable block DKN
+      hidden_widths: [128, 128]
+      activation: elu
+      k: 20                  # training horizon, model steps (Table I)
+      gamma_y: 1.0           # state error weight (Table I)
+      gamma_g: 0.1           # learned-observable error weight (Table I)
+      gamma_d: 0.95          # time decay per step (Table I)
+      lr: 1.0e-3
+      batch_size: 128
+      windows_per_epoch: 8192
+      max_epochs: 25         # ~10 s per epoch at 1000 observables on 2 cores
+      patience: 8            # early stopping on the held-out multi-step loss
+      val_fraction: 0.1
+      spectral_radius_max: 1.0   # eigenvalues of K kept on or inside the unit circle
+      refit: true            # least-squares refit of K on the learned lift (stabler rollouts)
+    combined:                # DKN + fixed k-means RBFs in the lift (sec. IV)
+      n_observables: 200     # Table I
+      hidden_widths: [128, 128]
+      activation: elu
+      k: 20
+      gamma_y: 1.0
+      gamma_g: 0.1
+      gamma_rbf: 0.1         # RBF-observable error weight (Table I)
+      gamma_d: 0.95
+      lr: 1.0e-3
+      batch_size: 128
+      windows_per_epoch: 8192
+      max_epochs: 100
+      patience: 8
+      val_fraction: 0.1
+      spectral_radius_max: 1.0
+      refit: true
   peg:
-    stride: 5                # model step 0.5 ms: an impact spans a few steps
+    stride: 5                # model step 0.5 ms: an impact spans a few steps, k reaches past it
     rbf:
       ridge: 1.0e-10
     rbf_uniform:
       ridge: 1.0e-10
+    dkn:                     # Deep Koopman Network: z = [x, g(x)], K learned (eq. 4)
+      n_observables: 250     # same lifted size as rbf (250) and combined (200 + 50)
+      hidden_widths: [128, 128]
+      activation: elu
+      k: 20                  # training horizon, model steps (Table I)
+      gamma_y: 1.0           # state error weight (Table I)
+      gamma_g: 0.1           # learned-observable error weight (Table I)
+      gamma_d: 0.95          # time decay per step (Table I)
+      lr: 1.0e-3
+      batch_size: 128
+      windows_per_epoch: 8192
+      max_epochs: 100        # ~1.5 s per epoch on 2 cores
+      patience: 8            # early stopping on the held-out multi-step loss
+      val_fraction: 0.1
+      spectral_radius_max: 1.0   # eigenvalues of K kept on or inside the unit circle
+      refit: true            # least-squares refit of K on the learned lift (stabler rollouts)
+    combined:                # DKN + fixed k-means RBFs in the lift (sec. IV)
+      n_observables: 200     # Table I
+      hidden_widths: [128, 128]
+      activation: elu
+      k: 20
+      gamma_y: 1.0
+      gamma_g: 0.1
+      gamma_rbf: 0.1         # RBF-observable error weight (Table I)
+      gamma_d: 0.95
+      lr: 1.0e-3
+      batch_size: 128
+      windows_per_epoch: 8192
+      max_epochs: 100
+      patience: 8
+      val_fraction: 0.1
+      spectral_radius_max: 1.0
+      refit: true
 
 evaluate:
   confidence: 0.95           # Student-t interval over validation trajectories

@@ -48,6 +48,8 @@ class FitContext:
     workdir: Path | None = None
     device: str = "cpu"
     fingerprint: str = ""
+    params_path: str = ""
+    """Where the model's params live (``train.block.dkn``), for error messages."""
 
 
 class KoopmanModel(ABC):

@@ -88,6 +88,7 @@ def run(
             workdir=workdir if spec.uses_torch else None,
             device=device,
             fingerprint=fp,
+            params_path=f"train.{system}.{model}",
         )
         result = estimator.fit(train, context)
         advance.set(1, 1)

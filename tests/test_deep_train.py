@@ -1,0 +1,283 @@
+"""Training of the DKN and combined models: eq. (4), recovery, repeatability, resume."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from koopcli.errors import TrainingDivergedError  # noqa: E402
+from koopcli.models.base import FitContext  # noqa: E402
+from koopcli.models.combined import Combined, CombinedConfig, CombinedModel  # noqa: E402
+from koopcli.models.deep_train import (  # noqa: E402
+    DeepKoopmanNet,
+    LossWeights,
+    multistep_loss,
+    net_from_model,
+)
+from koopcli.models.dkn import Dkn, DknConfig, DknModel  # noqa: E402
+from koopcli.observables.rbf import RbfFeatures, StateScaling  # noqa: E402
+
+# A fit small enough for a test: seconds on 2 cores.
+TINY = dict(
+    n_observables=8,
+    hidden_widths=(16,),
+    k=8,
+    batch_size=64,
+    windows_per_epoch=512,
+    max_epochs=6,
+    patience=50,
+    val_fraction=0.2,
+    val_windows=256,
+    lr=3e-3,
+    refit=False,
+)
+
+
+def friction_block(n_traj: int, n_steps: int, seed: int, dt: float = 0.02) -> np.ndarray:
+    """RK4 of x'' = -k x - F tanh(v / 0.05) (a block on a spring with smooth friction)."""
+    k, force = 10.0, 2.0
+
+    def rhs(s):
+        return np.stack([s[:, 1], -k * s[:, 0] - force * np.tanh(s[:, 1] / 0.05)], axis=1)
+
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(-2.0, 2.0, size=(n_traj, 2))
+    out = np.empty((n_traj, n_steps, 2))
+    out[:, 0] = s
+    h = dt / 4  # four RK4 substeps per sample
+    for t in range(1, n_steps):
+        for _ in range(4):
+            k1 = rhs(s)
+            k2 = rhs(s + 0.5 * h * k1)
+            k3 = rhs(s + 0.5 * h * k2)
+            k4 = rhs(s + h * k3)
+            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out[:, t] = s
+    return out
+
+
+@pytest.fixture(scope="module")
+def block_data() -> np.ndarray:
+    return friction_block(30, 61, seed=0)
+
+
+@pytest.fixture(scope="module")
+def block_rbf(block_data) -> RbfFeatures:
+    x = block_data.reshape(-1, 2)
+    scaling = StateScaling.fit(x)
+    centers = x[np.random.default_rng(0).choice(len(x), 6, replace=False)]
+    return RbfFeatures(centers=centers, scaling=scaling, eps=1.0)
+
+
+def linear_data(n_traj: int = 20, n_steps: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    theta, r = 0.2, 0.97
+    A = r * np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    x = np.empty((n_traj, n_steps, 2))
+    x[:, 0] = np.random.default_rng(5).uniform(-1, 1, size=(n_traj, 2))
+    for t in range(1, n_steps):
+        x[:, t] = x[:, t - 1] @ A.T
+    return A, x
+
+
+def test_eq4_loss_matches_a_hand_computation():
+    scaling = StateScaling(mean=np.zeros(1), std=np.ones(1))
+    rbf = RbfFeatures(centers=np.zeros((1, 1)), scaling=scaling, eps=1.0)
+    net = DeepKoopmanNet(1, 1, (), "linear", scaling, rbf).double()
+    with torch.no_grad():
+        net.encoder[0].weight.fill_(2.0)  # g(x) = 2 x + 1
+        net.encoder[0].bias.fill_(1.0)
+        net.K.weight.copy_(torch.diag(torch.tensor([0.5, 0.5, 1.0], dtype=torch.float64)))
+    x = torch.tensor([[[1.0], [0.5], [0.0]], [[0.0], [0.0], [0.0]]], dtype=torch.float64)
+    r = torch.exp(-(x**2))
+    w = LossWeights(gamma_y=1.0, gamma_g=0.1, gamma_rbf=0.2, gamma_d=0.9)
+    with torch.no_grad():
+        loss, terms = multistep_loss(net, x, r, k=2, w=w)
+    # window 1: z0 = [1, 3, e^-1] -> [.5, 1.5, e^-1] -> [.25, .75, e^-1];
+    #   targets [.5, 2, e^-.25], [0, 1, 1].
+    # window 2: z0 = [0, 1, 1] -> [0, .5, 1] -> [0, .25, 1]; targets [0, 1, 1] twice.
+    e1, e4 = math.exp(-1.0), math.exp(-0.25)
+    y1, y2 = (0.0 + 0.0) / 2, (0.25**2 + 0.0) / 2
+    g1, g2 = (0.5**2 + 0.5**2) / 2, (0.25**2 + 0.75**2) / 2
+    r1, r2 = ((e1 - e4) ** 2 + 0.0) / 2, ((e1 - 1.0) ** 2 + 0.0) / 2
+    want = (1.0 * y1 + 0.1 * g1 + 0.2 * r1) + 0.9 * (1.0 * y2 + 0.1 * g2 + 0.2 * r2)
+    assert float(loss) == pytest.approx(want, rel=1e-14)
+    assert float(terms["y"]) == pytest.approx(y1 + 0.9 * y2, rel=1e-14)
+    assert float(terms["g"]) == pytest.approx(g1 + 0.9 * g2, rel=1e-14)
+    assert float(terms["rbf"]) == pytest.approx(r1 + 0.9 * r2, rel=1e-14)
+
+
+def test_no_gradient_reaches_the_fixed_rbf_targets(block_rbf):
+    net = DeepKoopmanNet(2, 3, (4,), "tanh", block_rbf.scaling, block_rbf).double()
+    n = 2 + 3
+    with torch.no_grad():
+        # RBF rows of K read only the RBF block, so the predicted RBFs do not depend on
+        # the encoder; then the RBF term must give the encoder no gradient at all.
+        net.K.weight[n:, :n] = 0.0
+        net.K.weight[:n, n:] = 0.0
+    x_np = np.random.default_rng(0).normal(size=(5, 4, 2))
+    x = torch.as_tensor(x_np)
+    r = torch.as_tensor(block_rbf.transform(x_np))
+    w = LossWeights(1.0, 0.1, 0.1, 0.95)
+    _, terms = multistep_loss(net, x, r, k=3, w=w)
+    enc_params = list(net.encoder.parameters())
+    grads = torch.autograd.grad(terms["rbf"], enc_params, allow_unused=True, retain_graph=True)
+    assert all(g is None or torch.count_nonzero(g) == 0 for g in grads)
+    assert not r.requires_grad
+    # ...while the learned-observable targets do carry gradient (they use the encoder)
+    grads_g = torch.autograd.grad(terms["g"], enc_params)
+    assert any(torch.count_nonzero(g) > 0 for g in grads_g)
+    # and no parameter of the net belongs to the RBFs
+    names = {name for name, _ in net.named_parameters()}
+    assert all(name.startswith(("encoder.", "K.")) for name in names)
+
+
+def test_affine_encoder_recovers_a_linear_system():
+    A, x = linear_data()
+    cfg = DknConfig(
+        n_observables=2,
+        hidden_widths=(),
+        activation="linear",
+        k=5,
+        batch_size=32,
+        windows_per_epoch=1024,
+        max_epochs=25,
+        patience=100,
+        lr=1e-2,
+        refit=False,
+        precision="float64",
+    )
+    fit = Dkn(cfg).fit(x, FitContext(seed=0))
+    eig = np.sort_complex(np.linalg.eigvals(A))
+    lam = fit.model.spectrum()
+    # A's eigenvalues are among K's (the other modes are the affine g's own)
+    for mu in eig:
+        assert np.min(np.abs(lam - mu)) < 2e-3
+    pred = fit.model.rollout(x[:, 0], x.shape[1] - 1)
+    assert np.max(np.abs(pred - x)) < 2e-2
+    # the least-squares refit on the same (exactly linear) lift is exact
+    exact = Dkn(cfg.model_copy(update={"refit": True, "refit_ridge": 0.0, "max_epochs": 1})).fit(
+        x, FitContext(seed=0)
+    )
+    np.testing.assert_allclose(exact.model.rollout(x[:, 0], x.shape[1] - 1), x, atol=1e-10, rtol=0)
+
+
+def test_training_lowers_the_multistep_validation_loss(block_data):
+    fit = Dkn(DknConfig(**TINY)).fit(block_data, FitContext(seed=1))
+    h = fit.history
+    assert len(h["epoch"]) == TINY["max_epochs"]
+    assert set(h) >= {
+        "epoch",
+        "train_loss",
+        "val_loss",
+        "loss_y",
+        "loss_g",
+        "loss_rbf",
+        "lr",
+        "spectral_radius",
+    }
+    assert min(h["val_loss"]) < 0.5 * h["val_loss"][0]
+    assert h["train_loss"][-1] < h["train_loss"][0]
+    assert fit.info["spectral_radius"] <= 1.0 + 1e-9
+    assert fit.info["best_epoch"] == int(np.argmin(h["val_loss"])) + 1
+    # a long rollout stays bounded
+    long = fit.model.rollout(block_data[:, 0], 2000)
+    assert np.all(np.isfinite(long)) and np.max(np.abs(long)) < 10 * np.max(np.abs(block_data))
+
+
+def test_combined_fit_lifts_with_the_given_rbfs_and_matches_torch(block_data, block_rbf):
+    cfg = CombinedConfig(**{**TINY, "max_epochs": 2, "refit": True})
+    fit = Combined(cfg).fit(block_data, FitContext(seed=0, rbf=block_rbf))
+    model = fit.model
+    assert isinstance(model, CombinedModel) and model.n_lift == 2 + 8 + 6
+    np.testing.assert_array_equal(model.rbf.centers, block_rbf.centers)
+    x = block_data[:3, :5]
+    z = model.lift(x)
+    np.testing.assert_array_equal(z[..., 10:], block_rbf.transform(x))
+    with torch.no_grad():
+        z_torch = net_from_model(model).lift(torch.as_tensor(x)).numpy()
+    np.testing.assert_allclose(z, z_torch, rtol=1e-13, atol=1e-14)
+    with pytest.raises(ValueError, match="RBF"):
+        Combined(cfg).fit(block_data, FitContext(seed=0))
+
+
+def test_saved_model_predicts_bit_identically(block_data):
+    fit = Dkn(DknConfig(**{**TINY, "max_epochs": 1})).fit(block_data, FitContext(seed=0))
+    arrays, attrs = fit.model.to_arrays(), fit.model.attrs()
+    assert all(a.dtype == np.float64 for a in arrays.values())
+    back = DknModel.from_arrays(arrays, attrs)
+    x0 = block_data[:, 0]
+    np.testing.assert_array_equal(back.rollout(x0, 100), fit.model.rollout(x0, 100))
+
+
+def test_same_seed_same_model_other_seed_other_model(block_data):
+    cfg = DknConfig(**{**TINY, "max_epochs": 2})
+    a = Dkn(cfg).fit(block_data, FitContext(seed=3))
+    b = Dkn(cfg).fit(block_data, FitContext(seed=3))
+    c = Dkn(cfg).fit(block_data, FitContext(seed=4))
+    np.testing.assert_array_equal(a.model.K, b.model.K)
+    np.testing.assert_array_equal(a.model.encoder.weights[0], b.model.encoder.weights[0])
+    assert a.history["train_loss"] == b.history["train_loss"]
+    assert not np.array_equal(a.model.K, c.model.K)
+
+
+def test_interrupted_fit_resumes_and_a_new_fingerprint_starts_over(block_data, tmp_path):
+    cfg = DknConfig(**{**TINY, "max_epochs": 4})
+    straight = Dkn(cfg).fit(block_data, FitContext(seed=0))
+
+    def stop_at_2(epoch, total, info):
+        if epoch == 2:
+            raise KeyboardInterrupt
+
+    ctx = dict(seed=0, workdir=tmp_path, fingerprint="abc")
+    with pytest.raises(KeyboardInterrupt):
+        Dkn(cfg).fit(block_data, FitContext(progress=stop_at_2, **ctx))
+    seen = []
+    resumed = Dkn(cfg).fit(block_data, FitContext(progress=lambda e, n, i: seen.append(e), **ctx))
+    assert resumed.info["resumed_from_epoch"] == 2 and seen == [3, 4]
+    np.testing.assert_array_equal(resumed.model.K, straight.model.K)
+    assert resumed.history["val_loss"] == straight.history["val_loss"]
+
+    seen.clear()
+    fresh = Dkn(cfg).fit(
+        block_data,
+        FitContext(
+            seed=0, workdir=tmp_path, fingerprint="changed", progress=lambda e, n, i: seen.append(e)
+        ),
+    )
+    assert fresh.info["resumed_from_epoch"] == 0 and seen == [1, 2, 3, 4]
+    np.testing.assert_array_equal(fresh.model.K, straight.model.K)
+
+
+def test_too_high_a_learning_rate_raises_training_diverged(block_data):
+    cfg = DknConfig(**{**TINY, "lr": 10.0, "grad_clip": None})
+    with pytest.raises(TrainingDivergedError, match=r"epoch \d+.*lr=10.*lower it"):
+        Dkn(cfg).fit(block_data, FitContext(seed=0))
+
+
+def test_too_short_trajectories_name_the_horizon(block_data):
+    from koopcli.errors import ParamsError
+
+    with pytest.raises(ParamsError, match="k\\+1=21"):
+        Dkn(DknConfig(k=20)).fit(block_data[:, :10], FitContext(seed=0))
+
+
+@pytest.mark.parametrize("schedule", ["cosine", "plateau", "constant"])
+def test_every_lr_schedule_runs_and_is_recorded(block_data, schedule):
+    cfg = DknConfig(**{**TINY, "max_epochs": 3, "lr_schedule": schedule, "plateau_patience": 0})
+    lrs = Dkn(cfg).fit(block_data, FitContext(seed=0)).history["lr"]
+    assert lrs[0] == cfg.lr and len(lrs) == 3
+    if schedule == "cosine":
+        assert lrs[0] > lrs[1] > lrs[2]
+    if schedule == "constant":
+        assert lrs == [cfg.lr] * 3
+
+
+def test_without_a_validation_split_the_last_best_train_epoch_is_kept(block_data):
+    cfg = DknConfig(**{**TINY, "max_epochs": 3, "val_fraction": 0.0})
+    fit = Dkn(cfg).fit(block_data, FitContext(seed=0))
+    assert fit.info["n_val_trajectories"] == 0 and fit.info["epochs_run"] == 3
+    assert all(math.isnan(v) for v in fit.history["val_loss"])
