@@ -27,6 +27,7 @@ from koopcli.io.artefacts import (
 from koopcli.io.store import write_file_atomic
 from koopcli.models import get_model
 from koopcli.models.base import KoopmanModel
+from koopcli.observables.rbf import StateScaling
 from koopcli.params import EvaluateConfig, Params, dump
 
 
@@ -107,8 +108,8 @@ def run(
             f"validation runs (duration / dt / stride); lower them or lengthen the runs"
         )
     pred = loaded.model.rollout(true[:, 0], n_steps)
-    train_states = data.train.x.reshape(-1, true.shape[-1])
-    std = np.where(train_states.std(axis=0) > 0, train_states.std(axis=0), 1.0)
+    # per-state spread of the training states (constant states count as 1)
+    std = StateScaling.fit(data.train.x.reshape(-1, true.shape[-1])).std
     state_names = list(data.attrs["state_names"])
     summary, per_step_csv = summarise(pred, true, std, config, state_names)
 
