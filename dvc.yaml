@@ -1,35 +1,68 @@
-# The koop study. Systems and models come from params.yaml (`systems`, `models`), so a
-# new system or model family needs no new stage block here. Each stage declares only
-# the params keys it reads, so `dvc repro` reruns exactly what a change touches.
+# The koop study. Entries come from `systems` (entry -> system module) and models from
+# `models` (no RBF set) and `rbf_models` (each with its own RBF set) in params.yaml, so a
+# new system, variant or model needs no new stage block here. Each stage declares only the
+# params keys and code it reads, so `dvc repro` reruns exactly what a change touches.
 stages:
   simulate:
     foreach: ${systems}
     do:
-      cmd: koop simulate --system ${item}
+      cmd: koop simulate --system ${key}
       deps:
-        - koopcli/systems
-        - koopcli/seeding.py
+        - koopcli/systems/base.py
+        - koopcli/systems/${item}
         - koopcli/stages/simulate.py
+        - koopcli/io
+        - koopcli/params.py
+        - koopcli/seeding.py
       params:
         - seed
-        - simulate.${item}
+        - systems.${key}
+        - simulate.${key}
       outs:
-        - data/${item}/trajectories.zarr
+        - data/${key}/trajectories.zarr
 
   cluster-rbf:
-    foreach: ${systems}
-    do:
-      cmd: koop cluster-rbf --system ${item}
-      deps:
-        - data/${item}/trajectories.zarr
-        - koopcli/observables
-        - koopcli/seeding.py
-        - koopcli/stages/cluster_rbf.py
-      params:
-        - seed
-        - cluster_rbf.${item}
-      outs:
-        - data/${item}/rbf.zarr
+    matrix:
+      system: ${systems}
+      model: ${rbf_models}
+    cmd: koop cluster-rbf --system ${item.system} --model ${item.model}
+    deps:
+      - data/${item.system}/trajectories.zarr
+      - koopcli/observables/rbf.py
+      - koopcli/observables/base.py
+      - koopcli/stages/cluster_rbf.py
+      - koopcli/io
+      - koopcli/params.py
+      - koopcli/seeding.py
+    params:
+      - seed
+      - cluster_rbf.${item.system}.${item.model}
+    outs:
+      - data/${item.system}/rbf/${item.model}.zarr
+
+  train-rbf:
+    matrix:
+      system: ${systems}
+      model: ${rbf_models}
+    cmd: koop train --system ${item.system} --model ${item.model}
+    deps:
+      - data/${item.system}/trajectories.zarr
+      - data/${item.system}/rbf/${item.model}.zarr
+      - koopcli/models
+      - koopcli/observables
+      - koopcli/stages/train.py
+      - koopcli/io
+      - koopcli/params.py
+      - koopcli/seeding.py
+    params:
+      - seed
+      - train.${item.system}.stride
+      - train.${item.system}.${item.model}
+    outs:
+      - data/${item.system}/models/${item.model}.zarr
+    plots:
+      - data/${item.system}/plots/${item.model}_train.csv:
+          cache: false
 
   train:
     matrix:
@@ -38,14 +71,14 @@ stages:
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
       - data/${item.system}/trajectories.zarr
-      - data/${item.system}/rbf.zarr
       - koopcli/models
       - koopcli/observables
-      - koopcli/seeding.py
       - koopcli/stages/train.py
+      - koopcli/io
+      - koopcli/params.py
+      - koopcli/seeding.py
     params:
       - seed
-      - train.device
       - train.${item.system}.stride
       - train.${item.system}.${item.model}
     outs:
@@ -55,30 +88,35 @@ stages:
           cache: false
 
   evaluate:
-    matrix:
-      system: ${systems}
-      model: ${models}
-    cmd: koop evaluate --system ${item.system} --model ${item.model}
-    deps:
-      - data/${item.system}/trajectories.zarr
-      - data/${item.system}/models/${item.model}.zarr
-      - koopcli/metrics.py
-      - koopcli/models
-      - koopcli/observables
-      - koopcli/systems
-      - koopcli/stages/evaluate.py
-    params:
-      - evaluate
-    outs:
-      - data/${item.system}/eval/${item.model}.zarr
-    metrics:
-      - data/${item.system}/metrics/${item.model}.json:
-          cache: false
-    plots:
-      - data/${item.system}/plots/${item.model}.csv:
-          cache: false
-          x: step
-          y: nrmse_mean
+    foreach: ${systems}
+    do:
+      cmd: koop evaluate --system ${key}
+      deps:
+        - data/${key}/trajectories.zarr
+        - data/${key}/models
+        - koopcli/metrics.py
+        - koopcli/stats.py
+        - koopcli/models
+        - koopcli/observables
+        - koopcli/systems/base.py
+        - koopcli/systems/${item}
+        - koopcli/stages/evaluate.py
+        - koopcli/io
+        - koopcli/params.py
+      params:
+        - seed
+        - models
+        - rbf_models
+        - evaluate
+        - train.${key}
+      outs:
+        - data/${key}/eval.zarr
+      metrics:
+        - data/${key}/metrics.json:
+            cache: false
+      plots:
+        - data/${key}/curves:
+            cache: false
 
   report:
     cmd: koop report
@@ -90,6 +128,7 @@ stages:
       - report
       - systems
       - models
+      - rbf_models
     outs:
       - reports/report.html:
           cache: false

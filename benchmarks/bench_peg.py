@@ -15,6 +15,12 @@ disagree on having a two-point contact or on ending inserted. The last column is
 position error against a far tighter fast-path run (``--truth-rtol``): it shows how
 much of each difference is the reference's own error. Timings on a shared machine
 move with its load; the load average is printed with the machine.
+
+What it does not measure: every integrator here solves koop's own model (the same
+compiled right-hand side and analytic Jacobian), so "vs LSODA" is the speed-up over
+koop's own per-drop LSODA, not over an independent simulator, and the differences to
+Radau are the convergence of one model's integration, not agreement with another model
+of the peg.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 import scipy
 
 from koopcli.systems.peg import Peg, PegConfig, first_two_point_depth, is_inserted
-from koopcli.systems.peg_integrate import integrate_fast, integrate_reference
+from koopcli.systems.peg.integrate import integrate_fast, integrate_reference
 
 
 def _cpu_name() -> str:
@@ -157,8 +163,11 @@ def main() -> None:
     )
     print(
         f"{args.n} drops of {args.duration} s at dt={cfg.dt} s (seed {args.seed}); "
+        f"radius_a={cfg.radius_a:g} m, radius_c={cfg.radius_c:g} m, "
+        f"side_fade={cfg.side_fade:g} m; "
         f"reference: {rows[-1][0]}; 'truth': fast rodas rtol={args.truth_rtol:g}; "
-        f"'vs LSODA': against LSODA at rtol={args.ref_rtol:g} atol={args.ref_atol:g}"
+        f"'vs LSODA': against koop's own LSODA (same compiled RHS) at "
+        f"rtol={args.ref_rtol:g} atol={args.ref_atol:g}"
     )
     print()
     cols = [

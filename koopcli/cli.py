@@ -27,9 +27,11 @@ app = typer.Typer(
 F = TypeVar("F", bound=Callable[..., Any])
 
 ParamsOpt = Annotated[Path, typer.Option("--params", "-p", help="params file")]
-SystemOpt = Annotated[str, typer.Option("--system", "-s", help="system name (block, peg)")]
+SystemOpt = Annotated[
+    str, typer.Option("--system", "-s", help="study entry (a key of `systems` in params.yaml)")
+]
 ModelOpt = Annotated[
-    str, typer.Option("--model", "-m", help="model family (rbf, rbf_uniform, dkn, combined)")
+    str, typer.Option("--model", "-m", help="model family (listed in `models` or `rbf_models`)")
 ]
 DataOpt = Annotated[Path, typer.Option("--data-dir", help="root of the default artefact paths")]
 PathOpt = Annotated[Path | None, typer.Option(help="override the default path")]
@@ -55,7 +57,7 @@ def user_errors(func: F) -> F:
         except OSError as exc:
             # unwritable or missing folders, a file where a folder should be, a full disk
             where = exc.filename or "(a path)"
-            _fail(f"{where}: {exc.strerror or exc}; check the paths given (--data-dir, --out)")
+            _fail(f"{where}: {exc.strerror or exc}")
         except KeyboardInterrupt:
             print("interrupted; completed artefacts were left as they were", file=sys.stderr)
             raise typer.Exit(130) from None
@@ -63,17 +65,18 @@ def user_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def _load(params: Path, system: str | None = None, model: str | None = None) -> Any:
+def _load(params: Path, entry: str | None = None, model: str | None = None) -> Any:
     from koopcli.errors import ParamsError
-    from koopcli.models import MODELS
     from koopcli.params import load_params
-    from koopcli.systems import SYSTEMS
 
-    if system is not None and system not in SYSTEMS:
-        raise ParamsError(f"--system: unknown system {system!r}; choose one of {sorted(SYSTEMS)}")
-    if model is not None and model not in MODELS:
-        raise ParamsError(f"--model: unknown model {model!r}; choose one of {sorted(MODELS)}")
-    return load_params(params)
+    p = load_params(params)
+    if entry is not None and entry not in p.systems:
+        raise ParamsError(f"--system: {entry!r} is not a study entry; choose one of "
+                          f"{sorted(p.systems)}")
+    if model is not None and model not in p.all_models:
+        raise ParamsError(f"--model: {model!r} is not in the study; choose one of "
+                          f"{list(p.all_models)}")
+    return p
 
 
 @app.command()
@@ -84,16 +87,16 @@ def simulate(
     data_dir: DataOpt = Path("data"),
     out: PathOpt = None,
 ) -> None:
-    """Simulate train and validation trajectories -> data/<system>/trajectories.zarr."""
+    """Simulate train and validation trajectories -> data/<entry>/trajectories.zarr."""
     from koopcli.io import artefacts as a
     from koopcli.stages import simulate as stage
 
     p = _load(params, system)
     out = out or a.trajectories_path(data_dir, system)
-    summary = stage.run(p, system, out)
+    summary = stage.run(p, system, out, a.timing_path(data_dir, system, "simulate"))
     print(
         f"wrote {out}: {summary['n_train']} train + {summary['n_val']} val trajectories, "
-        f"{summary['n_steps']} samples each"
+        f"{summary['n_steps']} samples each; {summary['left_domain']} left the domain"
     )
 
 
@@ -101,20 +104,21 @@ def simulate(
 @user_errors
 def cluster_rbf(
     system: SystemOpt = "block",
+    model: ModelOpt = "rbf",
     params: ParamsOpt = Path("params.yaml"),
     data_dir: DataOpt = Path("data"),
     trajectories: PathOpt = None,
     out: PathOpt = None,
 ) -> None:
-    """Place RBF centres by k-means on the training states -> data/<system>/rbf.zarr."""
+    """Fit the RBF set a model lifts with -> data/<entry>/rbf/<model>.zarr."""
     from koopcli.io import artefacts as a
     from koopcli.stages import cluster_rbf as stage
 
-    p = _load(params, system)
-    out = out or a.rbf_path(data_dir, system)
-    summary = stage.run(p, system, trajectories or a.trajectories_path(data_dir, system), out)
-    sets = ", ".join(f"{k}: {v['n']} (eps {v['eps']:.3g})" for k, v in summary.items())
-    print(f"wrote {out}: {sets}")
+    p = _load(params, system, model)
+    out = out or a.rbf_path(data_dir, system, model)
+    s = stage.run(p, system, model, trajectories or a.trajectories_path(data_dir, system), out)
+    eps = ", ".join(f"{e:.3g}" for e in s["eps"])
+    print(f"wrote {out}: {s['replicates']} set(s) of {s['n']} RBFs (eps {eps})")
 
 
 @app.command()
@@ -129,64 +133,62 @@ def train(
     out: PathOpt = None,
     history: PathOpt = None,
 ) -> None:
-    """Fit a Koopman model -> data/<system>/models/<model>.zarr."""
+    """Fit a model (one member per replicate) -> data/<entry>/models/<model>.zarr."""
     from koopcli.io import artefacts as a
+    from koopcli.models import get_model
     from koopcli.stages import train as stage
 
     p = _load(params, system, model)
     out = out or a.model_path(data_dir, system, model)
-    summary = stage.run(
+    if rbf is None and get_model(model).uses_rbf:
+        rbf = a.rbf_path(data_dir, system, model)
+    s = stage.run(
         p,
         system,
         model,
         trajectories or a.trajectories_path(data_dir, system),
-        rbf or a.rbf_path(data_dir, system),
+        rbf,
         out,
         history or a.history_path(data_dir, system, model),
+        a.timing_path(data_dir, system, f"train-{model}"),
     )
-    print(
-        f"wrote {out}: lifted dimension {summary['n_lift']}, spectral radius "
-        f"{summary['spectral_radius']:.4f}, fit {summary['fit_seconds']:.1f} s"
-    )
+    radius = ", ".join("n/a" if r is None else f"{r:.4f}" for r in s["spectral_radius"])
+    print(f"wrote {out}: {s['members']} member(s), lifted dimension {s['n_lift']}, spectral "
+          f"radius {radius}, fit {s['fit_seconds']:.1f} s")
 
 
 @app.command()
 @user_errors
 def evaluate(
     system: SystemOpt = "block",
-    model: ModelOpt = "rbf",
     params: ParamsOpt = Path("params.yaml"),
     data_dir: DataOpt = Path("data"),
     trajectories: PathOpt = None,
-    model_file: PathOpt = None,
     out: PathOpt = None,
     metrics: PathOpt = None,
-    plots: PathOpt = None,
 ) -> None:
-    """Multi-step prediction error on the validation trajectories (alias: eval)."""
+    """Prediction errors of every model of a study entry, paired (alias: eval)."""
     from koopcli.io import artefacts as a
     from koopcli.stages import evaluate as stage
 
-    p = _load(params, system, model)
-    metrics = metrics or a.metrics_path(data_dir, system, model)
+    p = _load(params, system)
+    metrics = metrics or a.metrics_path(data_dir, system)
     summary = stage.run(
         p,
         system,
-        model,
+        data_dir,
         trajectories or a.trajectories_path(data_dir, system),
-        model_file or a.model_path(data_dir, system, model),
-        out or a.eval_path(data_dir, system, model),
+        out or a.eval_path(data_dir, system),
         metrics,
-        plots or a.plots_path(data_dir, system, model),
+        a.timing_path(data_dir, system, "evaluate"),
     )
-    horizons = ", ".join(
-        f"h={h}: {v['nrmse']:.4g}" if v["nrmse"] is not None else f"h={h}: inf"
-        for h, v in summary["horizons"].items()
+    best = sorted(
+        (v["pose_nrmse"][stage.TO_END]["mean"], k)
+        for k, v in summary["models"].items()
+        if v["pose_nrmse"][stage.TO_END]["mean"] is not None
     )
-    print(
-        f"wrote {metrics}: normalised RMSE {horizons}; spectral radius "
-        f"{summary['spectral_radius']:.4f}"
-    )
+    text = ", ".join(f"{k} {v:.4g}" for v, k in best)
+    print(f"wrote {metrics}: pose normalised RMSE up to the end of each drop's task: {text}")
 
 
 app.command("eval", help="Alias of evaluate.", hidden=False)(evaluate)

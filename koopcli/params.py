@@ -1,23 +1,28 @@
 """params.yaml, validated once at the edge.
 
-One section per stage, each keyed by system (and, for ``train``, by model), plus a
-shared ``seed``. The per-system and per-model blocks are the ``Config`` classes that the
-system and model modules define, so registering a new system or model adds its block
-here without editing this file. Every model forbids unknown keys, so a typo is an error.
+Top level: ``seed``, the study's entries ``systems`` (entry name -> system module, so one
+module can appear as several variants, e.g. ``peg`` and ``peg_wide``), the model lists
+``models`` (no RBF set) and ``rbf_models`` (each lifts with its own RBF set), and one
+section per stage. ``simulate.<entry>`` is validated by the entry's system ``Config``,
+``cluster_rbf.<entry>.<model>`` by the RBF dictionary's, ``train.<entry>.<model>`` by the
+model's estimator ``Config``: registering a system or model adds its block here without
+editing this file. Every block forbids unknown keys, so a typo is an error.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from koopcli.errors import ParamsError
 from koopcli.models import MODELS
+from koopcli.observables.rbf import RbfConfig
 from koopcli.systems import SYSTEMS
 
 STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
@@ -27,35 +32,6 @@ class _Strict(BaseModel):
     model_config = STRICT
 
 
-class ClusterRbfConfig(_Strict):
-    """``cluster_rbf.<system>``: k-means RBF centres and their dilation."""
-
-    n_centers: int = Field(225, gt=0, description="centres of the EDMD-RBF model (paper: 225)")
-    n_centers_combined: int = Field(
-        50, gt=0, description="centres of the combined DKN+RBF model (Table I: 50)"
-    )
-    eps: float | Literal["nearest", "median"] = Field(
-        "nearest",
-        description="RBF dilation in standardised units, or a data-driven rule: 'nearest' = "
-        "mean squared nearest-centre distance, 'median' = median squared pair distance",
-    )
-    eps_combined: float | Literal["nearest", "median"] = Field(
-        "nearest", description="dilation of the combined model's RBFs (number or rule)"
-    )
-    kmeans_n_init: int = Field(4, gt=0, description="k-means restarts")
-    max_samples: int = Field(
-        50_000, gt=0, description="training states subsampled for k-means (speed)"
-    )
-
-    @model_validator(mode="after")
-    def _positive_eps(self) -> ClusterRbfConfig:
-        for name in ("eps", "eps_combined"):
-            value = getattr(self, name)
-            if isinstance(value, float) and value <= 0:
-                raise ValueError(f"{name}={value} must be > 0")
-        return self
-
-
 class EvaluateConfig(_Strict):
     """``evaluate``: multi-step prediction error on the validation trajectories."""
 
@@ -63,7 +39,7 @@ class EvaluateConfig(_Strict):
     horizons: tuple[int, ...] = Field(
         (10, 50, 100, 300), description="model steps h for the RMSE over steps 1..h"
     )
-    timing_repeats: int = Field(3, gt=0, description="repeats when timing the rollout")
+    n_boot: int = Field(2000, ge=100, description="bootstrap resamples of the drops")
 
     @model_validator(mode="after")
     def _positive_horizons(self) -> EvaluateConfig:
@@ -78,105 +54,86 @@ class ReportConfig(_Strict):
     n_examples: int = Field(3, gt=0, description="validation trajectories drawn per figure")
 
 
-def _section_per_system(
-    name: str, config_of: dict[str, type[BaseModel]], doc: str
-) -> type[BaseModel]:
-    fields: dict[str, Any] = {key: (cfg | None, None) for key, cfg in config_of.items()}
-    model = create_model(name, __config__=STRICT, **fields)
-    model.__doc__ = doc
-    return model
-
-
-def _train_system_section() -> type[BaseModel]:
-    fields: dict[str, Any] = {
-        "stride": (
-            int,
-            Field(1, ge=1, description="model step in simulation samples, shared by its models"),
-        )
-    }
-    for key, spec in MODELS.items():
-        fields[key] = (spec.estimator.Config, spec.estimator.Config())
-    return create_model("TrainSystemParams", __config__=STRICT, **fields)
-
-
-SimulateParams = _section_per_system(
-    "SimulateParams",
-    {key: cls.Config for key, cls in SYSTEMS.items()},
-    "``simulate.<system>``: physics, initial-condition box and sampling.",
-)
-ClusterRbfParams = _section_per_system(
-    "ClusterRbfParams",
-    {key: ClusterRbfConfig for key in SYSTEMS},
-    "``cluster_rbf.<system>``.",
-)
-TrainSystemParams = _train_system_section()
-
-
-def _train_section() -> type[BaseModel]:
-    fields: dict[str, Any] = {
-        "device": (
-            Literal["auto", "cpu", "cuda"],
-            Field("auto", description="torch device for deep models; auto = cuda if available"),
-        )
-    }
-    fields.update({key: (TrainSystemParams | None, None) for key in SYSTEMS})
-    model = create_model("TrainParams", __config__=STRICT, **fields)
-    model.__doc__ = "``train``: torch device plus one block per system."
-    return model
-
-
-TrainParams = _train_section()
-
-
-class Params(_Strict):
-    """The whole of params.yaml."""
+class TopLevel(_Strict):
+    """The shape of params.yaml; the per-entry blocks are checked by :func:`parse_params`."""
 
     seed: int = Field(0, ge=0, description="root seed; each stage derives its own stream")
-    systems: tuple[str, ...] = Field(("block",), description="systems the study runs")
-    models: tuple[str, ...] = Field(("rbf",), description="model families the study trains")
-    simulate: SimulateParams  # type: ignore[valid-type]
-    cluster_rbf: ClusterRbfParams  # type: ignore[valid-type]
-    train: TrainParams  # type: ignore[valid-type]
+    systems: dict[str, str] = Field(description="study entry -> system module")
+    models: tuple[str, ...] = Field((), description="models that lift without an RBF set")
+    rbf_models: tuple[str, ...] = Field(
+        (), description="models that lift with their own RBF set (cluster_rbf.<entry>.<model>)"
+    )
+    simulate: dict[str, dict[str, Any]]
+    cluster_rbf: dict[str, dict[str, dict[str, Any]]] = Field(default_factory=dict)
+    train: dict[str, dict[str, Any]]
     evaluate: EvaluateConfig = Field(default_factory=EvaluateConfig)
     report: ReportConfig = Field(default_factory=ReportConfig)
 
-    @model_validator(mode="after")
-    def _sections_cover_study(self) -> Params:
-        for key in self.systems:
-            if key not in SYSTEMS:
-                raise ValueError(f"systems: unknown system {key!r}; choose from {sorted(SYSTEMS)}")
-        for key in self.models:
-            if key not in MODELS:
-                raise ValueError(f"models: unknown model {key!r}; choose from {sorted(MODELS)}")
-        for key in self.systems:
-            for section in ("simulate", "cluster_rbf"):
-                if getattr(getattr(self, section), key) is None:
-                    raise ValueError(f"{section}.{key}: missing (system {key!r} is in `systems`)")
-            if getattr(self.train, key) is None:
-                raise ValueError(f"train.{key}: missing (system {key!r} is in `systems`)")
-        return self
 
-    # Typed accessors, so stages never walk the raw structure.
-    def simulation(self, system: str) -> Any:
-        return _require(self.simulate, system, "simulate")
+@dataclass(frozen=True)
+class Params:
+    """Validated params: the top level plus each entry's typed blocks."""
 
-    def clustering(self, system: str) -> ClusterRbfConfig:
-        return _require(self.cluster_rbf, system, "cluster_rbf")
+    top: TopLevel
+    simulate: dict[str, Any]
+    rbf_sets: dict[str, dict[str, RbfConfig]]
+    train: dict[str, dict[str, Any]]
+    strides: dict[str, int]
 
-    def training(self, system: str) -> Any:
-        return _require(self.train, system, "train")
+    @property
+    def seed(self) -> int:
+        return self.top.seed
 
-    def model_config_for(self, system: str, model: str) -> Any:
-        return getattr(self.training(system), model)
+    @property
+    def systems(self) -> dict[str, str]:
+        return self.top.systems
+
+    @property
+    def all_models(self) -> tuple[str, ...]:
+        return (*self.top.models, *self.top.rbf_models)
+
+    @property
+    def evaluate(self) -> EvaluateConfig:
+        return self.top.evaluate
+
+    @property
+    def report(self) -> ReportConfig:
+        return self.top.report
+
+    def module(self, entry: str) -> str:
+        return self.top.systems[_entry(self, entry)]
+
+    def simulation(self, entry: str) -> Any:
+        return self.simulate[_entry(self, entry)]
+
+    def rbf_set(self, entry: str, model: str) -> RbfConfig:
+        sets = self.rbf_sets[_entry(self, entry)]
+        if model not in sets:
+            raise ParamsError(
+                f"cluster_rbf.{entry}.{model}: missing; {model!r} has no RBF set "
+                f"(is it in rbf_models?)"
+            )
+        return sets[model]
+
+    def model_config_for(self, entry: str, model: str) -> Any:
+        configs = self.train[_entry(self, entry)]
+        if model not in configs:
+            raise ParamsError(f"train.{entry}.{model}: missing; {model!r} is not in the study")
+        return configs[model]
+
+    def stride(self, entry: str) -> int:
+        return self.strides[_entry(self, entry)]
+
+    def dump(self) -> dict[str, Any]:
+        return self.top.model_dump(mode="json")
 
 
-def _require(section: BaseModel, system: str, where: str) -> Any:
-    if system not in SYSTEMS:
-        raise ParamsError(f"unknown system {system!r}; choose one of {sorted(SYSTEMS)}")
-    value = getattr(section, system, None)
-    if value is None:
-        raise ParamsError(f"params.yaml: {where}.{system}: missing; add a block for {system!r}")
-    return value
+def _entry(params: Params, entry: str) -> str:
+    if entry not in params.top.systems:
+        raise ParamsError(
+            f"--system: {entry!r} is not a study entry; choose one of {sorted(params.systems)}"
+        )
+    return entry
 
 
 def _describe_input(value: Any) -> str:
@@ -185,30 +142,124 @@ def _describe_input(value: Any) -> str:
     return f" (got {value!r})"
 
 
-def format_validation_error(source: str, error: ValidationError) -> str:
-    """One line per bad field: ``<source>: a.b.c: message (got value)``."""
+def _lines(source: str, prefix: str, error: ValidationError) -> list[str]:
     lines = []
     for item in error.errors():
-        loc = [str(part) for part in item["loc"]]
-        where = ".".join(loc) if loc else "(top level)"
+        loc = [prefix, *(str(part) for part in item["loc"])] if prefix else [
+            str(part) for part in item["loc"]
+        ]
+        where = ".".join(p for p in loc if p) or "(top level)"
         message = item["msg"].removeprefix("Value error, ")
         lines.append(f"{source}: {where}: {message}{_describe_input(item.get('input'))}")
-    return "\n".join(lines)
+    return lines
+
+
+def format_validation_error(source: str, error: ValidationError) -> str:
+    """One line per bad field: ``<source>: a.b.c: message (got value)``."""
+    return "\n".join(_lines(source, "", error))
+
+
+def _check_lists(top: TopLevel) -> list[str]:
+    errors = []
+    for entry, module in top.systems.items():
+        if module not in SYSTEMS:
+            errors.append(f"systems.{entry}: unknown system {module!r}; choose from "
+                          f"{sorted(SYSTEMS)}")
+    seen: set[str] = set()
+    for field, wants_rbf in (("models", False), ("rbf_models", True)):
+        for name in getattr(top, field):
+            if name not in MODELS:
+                errors.append(f"{field}: unknown model {name!r}; choose from {sorted(MODELS)}")
+                continue
+            if name in seen:
+                errors.append(f"{field}: {name!r} is listed twice")
+            seen.add(name)
+            if MODELS[name].uses_rbf != wants_rbf:
+                other = "rbf_models" if MODELS[name].uses_rbf else "models"
+                errors.append(
+                    f"{field}: {name!r} {'lifts' if MODELS[name].uses_rbf else 'does not lift'} "
+                    f"with an RBF set; list it under {other}"
+                )
+    return errors
 
 
 def parse_params(raw: Any, source: str = "params.yaml") -> Params:
-    """Validate an already-loaded YAML document."""
+    """Validate an already-loaded YAML document; ``ParamsError`` lists every bad field."""
     if not isinstance(raw, dict):
         raise ParamsError(f"{source}: expected a mapping of sections at the top level")
     try:
-        return Params.model_validate(raw)
+        top = TopLevel.model_validate(raw)
     except ValidationError as exc:
         raise ParamsError(format_validation_error(source, exc)) from None
+    errors = [f"{source}: {e}" for e in _check_lists(top)]
+    if errors:
+        raise ParamsError("\n".join(errors))
+    simulate: dict[str, Any] = {}
+    rbf_sets: dict[str, dict[str, RbfConfig]] = {}
+    train: dict[str, dict[str, Any]] = {}
+    strides: dict[str, int] = {}
+    for entry, module in top.systems.items():
+        block = top.simulate.get(entry)
+        if block is None:
+            errors.append(f"{source}: simulate.{entry}: missing (entry {entry!r} is in systems)")
+        else:
+            try:
+                simulate[entry] = SYSTEMS[module].Config.model_validate(block)
+            except ValidationError as exc:
+                errors += _lines(source, f"simulate.{entry}", exc)
+        sets = top.cluster_rbf.get(entry, {})
+        rbf_sets[entry] = {}
+        for model in top.rbf_models:
+            if model not in sets:
+                errors.append(f"{source}: cluster_rbf.{entry}.{model}: missing (model "
+                              f"{model!r} is in rbf_models)")
+                continue
+            try:
+                rbf_sets[entry][model] = RbfConfig.model_validate(sets[model])
+            except ValidationError as exc:
+                errors += _lines(source, f"cluster_rbf.{entry}.{model}", exc)
+        for model in sets:
+            if model not in top.rbf_models:
+                errors.append(f"{source}: cluster_rbf.{entry}.{model}: {model!r} is not in "
+                              f"rbf_models")
+        section = dict(top.train.get(entry) or {})
+        if entry not in top.train:
+            errors.append(f"{source}: train.{entry}: missing (entry {entry!r} is in systems)")
+        stride = section.pop("stride", 1)
+        if not isinstance(stride, int) or isinstance(stride, bool) or stride < 1:
+            errors.append(f"{source}: train.{entry}.stride: must be an integer >= 1"
+                          f"{_describe_input(stride)}")
+            stride = 1
+        strides[entry] = stride
+        train[entry] = {}
+        for model in (*top.models, *top.rbf_models):
+            if model not in section:
+                errors.append(f"{source}: train.{entry}.{model}: missing (model {model!r} is in "
+                              f"the study; an empty block {{}} takes the defaults)")
+                continue
+            try:
+                train[entry][model] = MODELS[model].estimator.Config.model_validate(
+                    section.pop(model) or {}
+                )
+            except ValidationError as exc:
+                errors += _lines(source, f"train.{entry}.{model}", exc)
+        for key in section:
+            errors.append(f"{source}: train.{entry}.{key}: not a model of the study "
+                          f"({', '.join((*top.models, *top.rbf_models))}) nor 'stride'")
+    for section_name in ("simulate", "train", "cluster_rbf"):
+        for entry in getattr(top, section_name):
+            if entry not in top.systems:
+                errors.append(f"{source}: {section_name}.{entry}: {entry!r} is not in systems")
+    if errors:
+        raise ParamsError("\n".join(errors))
+    return Params(top, simulate, rbf_sets, train, strides)
 
 
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate params.yaml; ``ParamsError`` names the file and each bad field."""
     p = Path(path)
+    if p.is_dir():
+        raise ParamsError(f"{p}: is a directory, not a params file")
     if not p.is_file():
         raise ParamsError(f"{p}: params file not found")
     try:

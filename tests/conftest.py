@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -9,28 +10,48 @@ import numpy as np
 import pytest
 import yaml
 
+TINY_MODELS = ["freeze", "dmd", "knn", "poly"]
+TINY_RBF_MODELS = ["rbf", "rbf_uniform"]
+
 
 def tiny_params_dict() -> dict[str, Any]:
-    """A study small enough to run all stages in a few seconds."""
+    """A block-only study small enough to run every stage in a few seconds."""
     return {
         "seed": 0,
-        "systems": ["block"],
-        "models": ["rbf", "rbf_uniform"],
+        "systems": {"block": "block"},
+        "models": list(TINY_MODELS),
+        "rbf_models": list(TINY_RBF_MODELS),
         "simulate": {"block": {"n_train": 10, "n_val": 4, "duration": 1.0, "dt": 0.01}},
         "cluster_rbf": {
-            "block": {"n_centers": 20, "n_centers_combined": 6, "eps": 0.6, "kmeans_n_init": 1}
+            "block": {
+                "rbf": {"n_centers": 12, "eps": 0.6, "kmeans_n_init": 1},
+                "rbf_uniform": {"n_centers": 12, "eps": 0.6, "placement": "uniform"},
+            }
         },
-        "train": {"device": "cpu", "block": {"stride": 1, "rbf": {"ridge": 1e-8}}},
-        "evaluate": {"horizons": [10, 50]},
+        "train": {
+            "block": {
+                "stride": 1,
+                "freeze": {},
+                "dmd": {},
+                "knn": {"k": 2},
+                "poly": {"degree": 3},
+                "rbf": {"ridge": 1e-8},
+                "rbf_uniform": {"ridge": 1e-8},
+            }
+        },
+        "evaluate": {"horizons": [10, 50], "n_boot": 200},
         "report": {"n_examples": 2},
     }
 
 
+def write_params(path: Path, raw: dict[str, Any]) -> Path:
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
 @pytest.fixture
 def tiny_params(tmp_path: Path) -> Path:
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(tiny_params_dict()))
-    return path
+    return write_params(tmp_path / "params.yaml", tiny_params_dict())
 
 
 @pytest.fixture(autouse=True)
@@ -38,3 +59,50 @@ def _strict_numerics():
     # underflow is routine inside scipy solvers and exp of large negatives
     with np.errstate(over="raise", divide="raise", invalid="raise", under="ignore"):
         yield
+
+
+@dataclass(frozen=True)
+class Study:
+    """A tiny study run through every stage by the CLI: its params, data and reports."""
+
+    params: Path
+    data: Path
+    reports: Path
+
+
+def koop(*args: str | Path):
+    """Invoke the ``koop`` app in-process (stderr apart from stdout)."""
+    from typer.testing import CliRunner
+
+    from koopcli.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def run_study(params: Path, data: Path, reports: Path, entry: str = "block") -> None:
+    """simulate, cluster-rbf and train for every model, evaluate (as ``eval``), report."""
+    import yaml as _yaml
+
+    raw = _yaml.safe_load(params.read_text())
+    common = ["--system", entry, "--params", params, "--data-dir", data]
+    steps = [["simulate", *common]]
+    steps += [["cluster-rbf", *common, "--model", m] for m in raw["rbf_models"]]
+    steps += [["train", *common, "--model", m] for m in raw["models"] + raw["rbf_models"]]
+    steps += [
+        ["eval", *common],
+        ["report", "--params", params, "--data-dir", data, "--out-dir", reports],
+    ]
+    for step in steps:
+        result = koop(*step)
+        assert result.exit_code == 0, (step, result.output)
+
+
+@pytest.fixture(scope="session")
+def tiny_study(tmp_path_factory: pytest.TempPathFactory) -> Study:
+    """The tiny block study, run once per session; tests must not modify it (copy it)."""
+    root = tmp_path_factory.mktemp("study")
+    study = Study(
+        write_params(root / "params.yaml", tiny_params_dict()), root / "data", root / "reports"
+    )
+    run_study(study.params, study.data, study.reports)
+    return study

@@ -69,3 +69,18 @@ def test_initial_states_fill_the_box_repeatably() -> None:
 def test_bad_physics_refused(bad: dict) -> None:
     with pytest.raises(ValidationError):
         BlockConfig(**bad)
+
+
+def test_focus_is_slower_than_the_stribeck_velocity_and_phases_split_at_v_c() -> None:
+    block = SlidingBlock(BlockConfig())
+    v_st, v_c = block.friction.stribeck_velocity, block.friction.coulomb_velocity
+    v = np.array([0.0, 0.5 * v_c, 2 * v_c, 0.9 * v_st, 1.1 * v_st, -0.5 * v_c, -2.0])
+    x = np.stack([np.zeros_like(v), v], axis=-1)[None]
+    np.testing.assert_array_equal(block.focus_mask(x, {})[0], [1, 1, 1, 1, 0, 1, 0])
+    phases = block.phase_masks(x, {})
+    np.testing.assert_array_equal(phases["sticking"][0], [1, 1, 0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(phases["sliding"], ~phases["sticking"])
+    # the whole trajectory is the block's task
+    result = block.simulate(np.array([[1.0, 0.0]]), np.linspace(0.0, 0.1, 11))
+    w = block.task_windows(result)
+    assert (w["task_end"].tolist(), w["eval_end"].tolist()) == ([10], [10])

@@ -9,22 +9,23 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from koopcli.models.combined import CombinedConfig, CombinedModel
-from koopcli.models.deep_net import (
-    ACTIVATIONS,
-    NumpyEncoder,
+from koopcli.models.base import LinearKoopman
+from koopcli.models.combined import CombinedConfig
+from koopcli.models.dkn import DknConfig
+from koopcli.models.spectral import (
     clip_spectral_radius,
     scaled_to_state_units,
     spectral_radius,
     state_units_to_scaled,
 )
-from koopcli.models.dkn import DknConfig, DknModel
-from koopcli.observables.rbf import RbfFeatures, StateScaling
+from koopcli.observables import Concat, state_lift
+from koopcli.observables.encoder import ACTIVATIONS, EncoderLift
+from koopcli.observables.rbf import RbfLift, StateScaling
 
 
-def random_encoder(rng, n_state=3, hidden=(7, 5), n_obs=4, activation="elu") -> NumpyEncoder:
+def random_encoder(rng, n_state=3, hidden=(7, 5), n_obs=4, activation="elu") -> EncoderLift:
     widths = (n_state, *hidden, n_obs)
-    return NumpyEncoder(
+    return EncoderLift(
         weights=tuple(
             rng.normal(size=(o, i)) for i, o in zip(widths[:-1], widths[1:], strict=True)
         ),
@@ -34,8 +35,8 @@ def random_encoder(rng, n_state=3, hidden=(7, 5), n_obs=4, activation="elu") -> 
     )
 
 
-def random_rbf(rng, n_state=3, n_rbf=6) -> RbfFeatures:
-    return RbfFeatures(
+def random_rbf(rng, n_state=3, n_rbf=6) -> RbfLift:
+    return RbfLift(
         centers=rng.normal(size=(n_rbf, n_state)),
         scaling=StateScaling(mean=rng.normal(size=n_state), std=rng.uniform(0.5, 2, n_state)),
         eps=0.7,
@@ -45,7 +46,8 @@ def random_rbf(rng, n_state=3, n_rbf=6) -> RbfFeatures:
 def test_importing_the_models_does_not_import_torch():
     code = (
         "import sys, koopcli.models, koopcli.models.dkn, koopcli.models.combined, "
-        "koopcli.models.deep_net, koopcli.models.deep_config; "
+        "koopcli.models.spectral, koopcli.models.deep_config, koopcli.observables, "
+        "koopcli.io.artefacts, koopcli.stages.evaluate; "
         "sys.exit(1 if 'torch' in sys.modules else 0)"
     )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
@@ -93,46 +95,49 @@ def test_state_unit_similarity_round_trips_and_keeps_the_spectrum():
     )
 
 
-@pytest.mark.parametrize("model_cls", [DknModel, CombinedModel])
-def test_arrays_round_trip_is_bit_identical(model_cls):
-    rng = np.random.default_rng(2)
-    enc = random_encoder(rng)
-    rbf = random_rbf(rng) if model_cls.uses_rbf else None
-    n_lift = 3 + 4 + (rbf.n_rbf if rbf else 0)
-    K = 0.3 * rng.normal(size=(n_lift, n_lift))
-    model = model_cls(K, np.eye(3, n_lift), enc, rbf)
-    arrays, attrs = model.to_arrays(), model.attrs()
+@pytest.mark.parametrize("with_rbf", [False, True], ids=["dkn", "combined"])
+def test_arrays_round_trip_is_bit_identical(with_rbf):
+    """A deep model is a LinearKoopman on [x, 1, g(x), (RBF(x))]; its arrays rebuild it."""
     import json
 
-    attrs = json.loads(json.dumps(attrs))  # what io stores is JSON
-    back = model_cls.from_arrays({k: v.copy() for k, v in arrays.items()}, attrs)
+    rng = np.random.default_rng(2)
+    enc = random_encoder(rng)
+    rbf = random_rbf(rng) if with_rbf else None
+    lift = state_lift(3, enc, *([rbf] if rbf else []))
+    n_lift = 3 + 1 + 4 + (rbf.n_rbf if rbf else 0)
+    assert lift.n_out == n_lift
+    K = 0.3 * rng.normal(size=(n_lift, n_lift))
+    model = LinearKoopman(K, np.eye(3, n_lift), lift)
+    arrays, attrs = model.to_arrays(), json.loads(json.dumps(model.attrs()))
+    back = LinearKoopman.from_arrays(arrays, attrs)
     x = rng.normal(size=(5, 3))
-    np.testing.assert_array_equal(back.lift(x), model.lift(x))
+    np.testing.assert_array_equal(back.lift.transform(x), model.lift.transform(x))
     np.testing.assert_array_equal(back.rollout(x, 20), model.rollout(x, 20))
-    assert set(back.to_arrays()) == set(arrays)
-    assert attrs["hidden_widths"] == [7, 5] and attrs["n_observables"] == 4
+    assert isinstance(back.lift, Concat)
+    assert [p.kind for p in back.lift.parts] == (
+        ["identity", "constant", "encoder"] + (["rbf"] if rbf else [])
+    )
+    enc_attrs = attrs["lift"]["parts"][2]
+    assert enc_attrs["hidden_widths"] == [7, 5] and enc_attrs["n_out"] == 4
 
 
 def test_lift_puts_the_states_first():
     rng = np.random.default_rng(3)
     enc = random_encoder(rng, hidden=())
-    model = DknModel(np.eye(7), np.eye(3, 7), enc)
+    model = LinearKoopman(np.eye(8), np.eye(3, 8), state_lift(3, enc))
     x = rng.normal(size=(2, 4, 3))
-    z = model.lift(x)
-    assert z.shape == (2, 4, 7)
+    z = model.lift.transform(x)
+    assert z.shape == (2, 4, 8)
     np.testing.assert_array_equal(z[..., :3], x)
+    np.testing.assert_array_equal(z[..., 3], 1.0)
     np.testing.assert_array_equal(model.rollout(x[:, 0], 3)[:, -1], x[:, 0])
 
 
-def test_model_checks_its_rbf_block():
+def test_model_checks_its_lift_against_K():
     rng = np.random.default_rng(4)
-    enc = random_encoder(rng)
-    with pytest.raises(ValueError, match="needs RBF"):
-        CombinedModel(np.eye(7), np.eye(3, 7), enc)
-    with pytest.raises(ValueError, match="takes no RBF"):
-        DknModel(np.eye(13), np.eye(3, 13), enc, random_rbf(rng))
-    with pytest.raises(ValueError, match="K is"):
-        DknModel(np.eye(8), np.eye(3, 8), enc)
+    lift = state_lift(3, random_encoder(rng), random_rbf(rng))  # 3 + 1 + 4 + 6 = 14
+    with pytest.raises(ValueError, match="the lift maps 3 states to 14 observables"):
+        LinearKoopman(np.eye(8), np.eye(3, 8), lift)
 
 
 def test_config_defaults_are_table_one_and_validate():

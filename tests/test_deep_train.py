@@ -10,16 +10,19 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from koopcli.errors import TrainingDivergedError  # noqa: E402
-from koopcli.models.base import FitContext  # noqa: E402
-from koopcli.models.combined import Combined, CombinedConfig, CombinedModel  # noqa: E402
+from koopcli.models.base import FitContext, LinearKoopman, TrainingSet  # noqa: E402
+from koopcli.models.combined import Combined, CombinedConfig  # noqa: E402
 from koopcli.models.deep_train import (  # noqa: E402
     DeepKoopmanNet,
     LossWeights,
+    WindowSampler,
     multistep_loss,
     net_from_model,
 )
-from koopcli.models.dkn import Dkn, DknConfig, DknModel  # noqa: E402
-from koopcli.observables.rbf import RbfFeatures, StateScaling  # noqa: E402
+from koopcli.models.dkn import Dkn, DknConfig  # noqa: E402
+from koopcli.observables import Concat  # noqa: E402
+from koopcli.observables.encoder import EncoderLift  # noqa: E402
+from koopcli.observables.rbf import RbfLift, StateScaling  # noqa: E402
 
 # A fit small enough for a test: seconds on 2 cores.
 TINY = dict(
@@ -66,11 +69,11 @@ def block_data() -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def block_rbf(block_data) -> RbfFeatures:
+def block_rbf(block_data) -> RbfLift:
     x = block_data.reshape(-1, 2)
     scaling = StateScaling.fit(x)
     centers = x[np.random.default_rng(0).choice(len(x), 6, replace=False)]
-    return RbfFeatures(centers=centers, scaling=scaling, eps=1.0)
+    return RbfLift(centers=centers, scaling=scaling, eps=1.0)
 
 
 def linear_data(n_traj: int = 20, n_steps: int = 40) -> tuple[np.ndarray, np.ndarray]:
@@ -85,23 +88,25 @@ def linear_data(n_traj: int = 20, n_steps: int = 40) -> tuple[np.ndarray, np.nda
 
 def test_eq4_loss_matches_a_hand_computation():
     scaling = StateScaling(mean=np.zeros(1), std=np.ones(1))
-    rbf = RbfFeatures(centers=np.zeros((1, 1)), scaling=scaling, eps=1.0)
+    rbf = RbfLift(centers=np.zeros((1, 1)), scaling=scaling, eps=1.0)
     net = DeepKoopmanNet(1, 1, (), "linear", scaling, rbf).double()
     with torch.no_grad():
         net.encoder[0].weight.fill_(2.0)  # g(x) = 2 x + 1
         net.encoder[0].bias.fill_(1.0)
-        net.K.weight.copy_(torch.diag(torch.tensor([0.5, 0.5, 1.0], dtype=torch.float64)))
+        # z_s = [x, 1, g, RBF]: the constant and the RBF are held, x and g halve
+        net.K.weight.copy_(torch.diag(torch.tensor([0.5, 1.0, 0.5, 1.0], dtype=torch.float64)))
     x = torch.tensor([[[1.0], [0.5], [0.0]], [[0.0], [0.0], [0.0]]], dtype=torch.float64)
     r = torch.exp(-(x**2))
     w = LossWeights(gamma_y=1.0, gamma_g=0.1, gamma_rbf=0.2, gamma_d=0.9)
     with torch.no_grad():
         loss, terms = multistep_loss(net, x, r, k=2, w=w)
-    # window 1: z0 = [1, 3, e^-1] -> [.5, 1.5, e^-1] -> [.25, .75, e^-1];
-    #   targets [.5, 2, e^-.25], [0, 1, 1].
-    # window 2: z0 = [0, 1, 1] -> [0, .5, 1] -> [0, .25, 1]; targets [0, 1, 1] twice.
+    # window 1: z0 = [1, 1, 3, e^-1] -> [.5, 1, 1.5, e^-1] -> [.25, 1, .75, e^-1];
+    #   targets [.5, 1, 2, e^-.25], [0, 1, 1, 1].
+    # window 2: z0 = [0, 1, 1, 1] -> [0, 1, .5, 1] -> [0, 1, .25, 1]; targets [0, 1, 1, 1].
+    # The g block holds the constant with g (two columns; the constant's error is 0).
     e1, e4 = math.exp(-1.0), math.exp(-0.25)
     y1, y2 = (0.0 + 0.0) / 2, (0.25**2 + 0.0) / 2
-    g1, g2 = (0.5**2 + 0.5**2) / 2, (0.25**2 + 0.75**2) / 2
+    g1, g2 = (0.5**2 + 0.5**2) / 4, (0.25**2 + 0.75**2) / 4
     r1, r2 = ((e1 - e4) ** 2 + 0.0) / 2, ((e1 - 1.0) ** 2 + 0.0) / 2
     want = (1.0 * y1 + 0.1 * g1 + 0.2 * r1) + 0.9 * (1.0 * y2 + 0.1 * g2 + 0.2 * r2)
     assert float(loss) == pytest.approx(want, rel=1e-14)
@@ -142,15 +147,15 @@ def test_affine_encoder_recovers_a_linear_system():
         hidden_widths=(),
         activation="linear",
         k=5,
-        batch_size=32,
+        batch_size=64,
         windows_per_epoch=1024,
-        max_epochs=25,
+        max_epochs=15,
         patience=100,
-        lr=1e-2,
+        lr=2e-2,
         refit=False,
         precision="float64",
     )
-    fit = Dkn(cfg).fit(x, FitContext(seed=0))
+    fit = Dkn(cfg).fit(TrainingSet.full(x), FitContext(seed=0))
     eig = np.sort_complex(np.linalg.eigvals(A))
     lam = fit.model.spectrum()
     # A's eigenvalues are among K's (the other modes are the affine g's own)
@@ -160,13 +165,13 @@ def test_affine_encoder_recovers_a_linear_system():
     assert np.max(np.abs(pred - x)) < 2e-2
     # the least-squares refit on the same (exactly linear) lift is exact
     exact = Dkn(cfg.model_copy(update={"refit": True, "refit_ridge": 0.0, "max_epochs": 1})).fit(
-        x, FitContext(seed=0)
+        TrainingSet.full(x), FitContext(seed=0)
     )
     np.testing.assert_allclose(exact.model.rollout(x[:, 0], x.shape[1] - 1), x, atol=1e-10, rtol=0)
 
 
 def test_training_lowers_the_multistep_validation_loss(block_data):
-    fit = Dkn(DknConfig(**TINY)).fit(block_data, FitContext(seed=1))
+    fit = Dkn(DknConfig(**TINY)).fit(TrainingSet.full(block_data), FitContext(seed=1))
     h = fit.history
     assert len(h["epoch"]) == TINY["max_epochs"]
     assert set(h) >= {
@@ -188,45 +193,77 @@ def test_training_lowers_the_multistep_validation_loss(block_data):
     assert np.all(np.isfinite(long)) and np.max(np.abs(long)) < 10 * np.max(np.abs(block_data))
 
 
+def encoder_of(model: LinearKoopman) -> EncoderLift:
+    assert isinstance(model.lift, Concat)
+    return next(p for p in model.lift.parts if isinstance(p, EncoderLift))
+
+
 def test_combined_fit_lifts_with_the_given_rbfs_and_matches_torch(block_data, block_rbf):
     cfg = CombinedConfig(**{**TINY, "max_epochs": 2, "refit": True})
-    fit = Combined(cfg).fit(block_data, FitContext(seed=0, rbf=block_rbf))
+    fit = Combined(cfg).fit(TrainingSet.full(block_data), FitContext(seed=0, rbf=block_rbf))
     model = fit.model
-    assert isinstance(model, CombinedModel) and model.n_lift == 2 + 8 + 6
-    np.testing.assert_array_equal(model.rbf.centers, block_rbf.centers)
+    assert isinstance(model, LinearKoopman) and model.n_lift == 2 + 1 + 8 + 6
+    assert [p.kind for p in model.lift.parts] == ["identity", "constant", "encoder", "rbf"]
+    np.testing.assert_array_equal(model.lift.parts[3].centers, block_rbf.centers)
     x = block_data[:3, :5]
-    z = model.lift(x)
-    np.testing.assert_array_equal(z[..., 10:], block_rbf.transform(x))
+    z = model.lift.transform(x)
+    np.testing.assert_array_equal(z[..., 11:], block_rbf.transform(x))
     with torch.no_grad():
         z_torch = net_from_model(model).lift(torch.as_tensor(x)).numpy()
     np.testing.assert_allclose(z, z_torch, rtol=1e-13, atol=1e-14)
     with pytest.raises(ValueError, match="RBF"):
-        Combined(cfg).fit(block_data, FitContext(seed=0))
+        Combined(cfg).fit(TrainingSet.full(block_data), FitContext(seed=0))
+
+
+def test_dkn_numpy_lift_equals_the_torch_lift(block_data):
+    fit = Dkn(DknConfig(**{**TINY, "max_epochs": 1})).fit(
+        TrainingSet.full(block_data), FitContext(seed=2)
+    )
+    x = block_data[:4]
+    with torch.no_grad():
+        net = net_from_model(fit.model)
+        z_torch = net.lift(torch.as_tensor(x)).numpy()
+        # and the torch K on the scaled lift is the stored K in state units
+        zs = net.lift_scaled(torch.as_tensor(x[:, 0]))
+        step_torch = net.K(zs).numpy()
+    np.testing.assert_allclose(fit.model.lift.transform(x), z_torch, rtol=1e-13, atol=1e-14)
+    step = fit.model.rollout(x[:, 0], 1)[:, 1]
+    np.testing.assert_allclose(
+        step, step_torch[:, :2] * encoder_of(fit.model).scaling.std, rtol=1e-10, atol=1e-12
+    )
 
 
 def test_saved_model_predicts_bit_identically(block_data):
-    fit = Dkn(DknConfig(**{**TINY, "max_epochs": 1})).fit(block_data, FitContext(seed=0))
+    fit = Dkn(DknConfig(**{**TINY, "max_epochs": 1})).fit(
+        TrainingSet.full(block_data), FitContext(seed=0)
+    )
     arrays, attrs = fit.model.to_arrays(), fit.model.attrs()
-    assert all(a.dtype == np.float64 for a in arrays.values())
-    back = DknModel.from_arrays(arrays, attrs)
+
+    def leaves(tree):
+        for v in tree.values():
+            yield from (leaves(v) if isinstance(v, dict) else [v])
+
+    assert all(np.asarray(a).dtype == np.float64 for a in leaves(arrays))
+    back = LinearKoopman.from_arrays(arrays, attrs)
     x0 = block_data[:, 0]
     np.testing.assert_array_equal(back.rollout(x0, 100), fit.model.rollout(x0, 100))
 
 
 def test_same_seed_same_model_other_seed_other_model(block_data):
     cfg = DknConfig(**{**TINY, "max_epochs": 2})
-    a = Dkn(cfg).fit(block_data, FitContext(seed=3))
-    b = Dkn(cfg).fit(block_data, FitContext(seed=3))
-    c = Dkn(cfg).fit(block_data, FitContext(seed=4))
+    data = TrainingSet.full(block_data)
+    a = Dkn(cfg).fit(data, FitContext(seed=3))
+    b = Dkn(cfg).fit(data, FitContext(seed=3))
+    c = Dkn(cfg).fit(data, FitContext(seed=4))
     np.testing.assert_array_equal(a.model.K, b.model.K)
-    np.testing.assert_array_equal(a.model.encoder.weights[0], b.model.encoder.weights[0])
+    np.testing.assert_array_equal(encoder_of(a.model).weights[0], encoder_of(b.model).weights[0])
     assert a.history["train_loss"] == b.history["train_loss"]
     assert not np.array_equal(a.model.K, c.model.K)
 
 
 def test_interrupted_fit_resumes_and_a_new_fingerprint_starts_over(block_data, tmp_path):
     cfg = DknConfig(**{**TINY, "max_epochs": 4})
-    straight = Dkn(cfg).fit(block_data, FitContext(seed=0))
+    straight = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=0))
 
     def stop_at_2(epoch, total, info):
         if epoch == 2:
@@ -234,16 +271,18 @@ def test_interrupted_fit_resumes_and_a_new_fingerprint_starts_over(block_data, t
 
     ctx = dict(seed=0, workdir=tmp_path, fingerprint="abc")
     with pytest.raises(KeyboardInterrupt):
-        Dkn(cfg).fit(block_data, FitContext(progress=stop_at_2, **ctx))
+        Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(progress=stop_at_2, **ctx))
     seen = []
-    resumed = Dkn(cfg).fit(block_data, FitContext(progress=lambda e, n, i: seen.append(e), **ctx))
+    resumed = Dkn(cfg).fit(
+        TrainingSet.full(block_data), FitContext(progress=lambda e, n, i: seen.append(e), **ctx)
+    )
     assert resumed.info["resumed_from_epoch"] == 2 and seen == [3, 4]
     np.testing.assert_array_equal(resumed.model.K, straight.model.K)
     assert resumed.history["val_loss"] == straight.history["val_loss"]
 
     seen.clear()
     fresh = Dkn(cfg).fit(
-        block_data,
+        TrainingSet.full(block_data),
         FitContext(
             seed=0, workdir=tmp_path, fingerprint="changed", progress=lambda e, n, i: seen.append(e)
         ),
@@ -255,20 +294,20 @@ def test_interrupted_fit_resumes_and_a_new_fingerprint_starts_over(block_data, t
 def test_too_high_a_learning_rate_raises_training_diverged(block_data):
     cfg = DknConfig(**{**TINY, "lr": 10.0, "grad_clip": None})
     with pytest.raises(TrainingDivergedError, match=r"epoch \d+.*lr=10.*lower it"):
-        Dkn(cfg).fit(block_data, FitContext(seed=0))
+        Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=0))
 
 
 def test_too_short_trajectories_name_the_horizon(block_data):
     from koopcli.errors import ParamsError
 
     with pytest.raises(ParamsError, match="k\\+1=21"):
-        Dkn(DknConfig(k=20)).fit(block_data[:, :10], FitContext(seed=0))
+        Dkn(DknConfig(k=20)).fit(TrainingSet.full(block_data[:, :10]), FitContext(seed=0))
 
 
 @pytest.mark.parametrize("schedule", ["cosine", "plateau", "constant"])
 def test_every_lr_schedule_runs_and_is_recorded(block_data, schedule):
     cfg = DknConfig(**{**TINY, "max_epochs": 3, "lr_schedule": schedule, "plateau_patience": 0})
-    lrs = Dkn(cfg).fit(block_data, FitContext(seed=0)).history["lr"]
+    lrs = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=0)).history["lr"]
     assert lrs[0] == cfg.lr and len(lrs) == 3
     if schedule == "cosine":
         assert lrs[0] > lrs[1] > lrs[2]
@@ -278,6 +317,39 @@ def test_every_lr_schedule_runs_and_is_recorded(block_data, schedule):
 
 def test_without_a_validation_split_the_last_best_train_epoch_is_kept(block_data):
     cfg = DknConfig(**{**TINY, "max_epochs": 3, "val_fraction": 0.0})
-    fit = Dkn(cfg).fit(block_data, FitContext(seed=0))
+    fit = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=0))
     assert fit.info["n_val_trajectories"] == 0 and fit.info["epochs_run"] == 3
     assert all(math.isnan(v) for v in fit.history["val_loss"])
+
+
+def test_training_windows_stay_inside_each_task_window():
+    lengths = np.array([5, 2, 7, 3])
+    sampler = WindowSampler(lengths, k=2)
+    assert sampler.n_windows == 3 + 0 + 5 + 1
+    # data[i, t] = 100 i + t: a window's values name its trajectory and steps
+    data = torch.as_tensor(100.0 * np.arange(4)[:, None] + np.arange(7)[None, :])
+    windows = sampler.gather(data, torch.arange(sampler.n_windows)).numpy()
+    traj, step = np.divmod(windows.astype(int), 100)
+    assert np.all(traj == traj[:, :1]), "a window crosses trajectories"
+    np.testing.assert_array_equal(np.diff(step, axis=1), 1)
+    assert np.all(step[:, -1] < lengths[traj[:, 0]]), "a window runs past its task window"
+    assert sorted(map(tuple, windows[:, 0].reshape(-1, 1).astype(int))) == sorted(
+        [(0,), (1,), (2,), (200,), (201,), (202,), (203,), (204,), (300,)]
+    )
+    gen = torch.Generator().manual_seed(0)
+    drawn = sampler.draw(50, gen)
+    assert int(drawn.min()) >= 0 and int(drawn.max()) < sampler.n_windows
+    np.testing.assert_array_equal(sampler.spread(100).numpy(), np.arange(9))
+    assert len(sampler.spread(4)) == 4
+
+
+def test_fit_trains_only_inside_the_task_windows(block_data):
+    # samples past each window are NaN: a fit that read them would diverge or raise
+    x = block_data.copy()
+    length = np.full(x.shape[0], 30)
+    x[:, 30:] = np.nan
+    cfg = DknConfig(**{**TINY, "max_epochs": 2, "refit": True})
+    with np.errstate(invalid="ignore"):  # the final validation rollout is compared on masks
+        fit = Dkn(cfg).fit(TrainingSet(x, length), FitContext(seed=0))
+    assert np.all(np.isfinite(fit.model.K))
+    assert all(np.isfinite(v) for v in fit.history["train_loss"])

@@ -1,111 +1,192 @@
-"""EDMD recovers linear maps exactly when the dictionary contains them."""
+"""EDMD (``linear_fit``) recovers linear and affine maps exactly when the lift holds them;
+the linear yardsticks; the training windows."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from koopcli.models import MODELS
-from koopcli.models.base import FitContext
-from koopcli.models.edmd import EdmdConfig, EdmdRbf, EdmdRbfModel, consecutive_pairs, fit_linear_map
-from koopcli.observables.rbf import RbfFeatures, StateScaling, kmeans_centers
+from koopcli.models.base import FitContext, LinearKoopman, TrainingSet
+from koopcli.models.edmd import Dmd, EdmdConfig, EdmdRbf, Freeze, FreezeConfig
+from koopcli.models.linear_fit import MIN_RIDGE, accumulate_gram, fit_edmd, solve_koopman
+from koopcli.observables import state_lift
+from koopcli.observables.rbf import RbfLift, StateScaling, kmeans_centers
+
+A = np.array([[0.99, 0.05], [-0.05, 0.97]])
+B = np.array([0.02, -0.01])
 
 
-def linear_trajectories(A: np.ndarray, n_traj: int, n_steps: int, seed: int) -> np.ndarray:
+def affine_trajectories(
+    A: np.ndarray, b: np.ndarray, n_traj: int, n_steps: int, seed: int
+) -> np.ndarray:
+    """``x_{t+1} = A x_t + b`` from uniform initial states, (n_traj, n_steps, n_state)."""
     rng = np.random.default_rng(seed)
     x = np.empty((n_traj, n_steps, A.shape[0]))
     x[:, 0] = rng.uniform(-1, 1, size=(n_traj, A.shape[0]))
     for t in range(1, n_steps):
-        x[:, t] = x[:, t - 1] @ A.T
+        x[:, t] = x[:, t - 1] @ A.T + b
     return x
 
 
-A = np.array([[0.99, 0.05], [-0.05, 0.97]])
+def linear_trajectories(A: np.ndarray, n_traj: int, n_steps: int, seed: int) -> np.ndarray:
+    return affine_trajectories(A, np.zeros(A.shape[0]), n_traj, n_steps, seed)
 
 
-def test_fit_linear_map_recovers_known_matrix() -> None:
+def small_rbf(x: np.ndarray, n: int = 10) -> RbfLift:
+    samples = x.reshape(-1, x.shape[-1])
+    scaling = StateScaling.fit(samples)
+    return RbfLift(kmeans_centers(samples, n, scaling, seed=0, n_init=1), scaling, eps=1.0)
+
+
+def test_solve_koopman_recovers_a_known_matrix() -> None:
     rng = np.random.default_rng(1)
     K = rng.normal(size=(6, 6)) / 3
     z = rng.normal(size=(200, 6))
-    np.testing.assert_allclose(fit_linear_map(z, z @ K.T), K, atol=1e-10)
+    G, A_ = z.T @ z, z.T @ (z @ K.T)
+    np.testing.assert_allclose(solve_koopman(G, A_, 0.0), K, atol=1e-10)
 
 
-def test_edmd_recovers_linear_system_in_the_state_rows() -> None:
+def test_edmd_rbf_recovers_a_linear_system_in_the_state_rows() -> None:
     x = linear_trajectories(A, 20, 40, seed=0)
-    samples = x.reshape(-1, 2)
-    scaling = StateScaling.fit(samples)
-    rbf = RbfFeatures(kmeans_centers(samples, 10, scaling, seed=0, n_init=1), scaling, eps=1.0)
-    model = EdmdRbf(EdmdConfig(ridge=0.0)).fit(x, FitContext(seed=0, rbf=rbf)).model
+    rbf = small_rbf(x)
+    model = EdmdRbf(EdmdConfig(ridge=0.0)).fit(TrainingSet.full(x), FitContext(0, rbf=rbf)).model
+    assert isinstance(model, LinearKoopman) and model.n_lift == 2 + 1 + 10
     np.testing.assert_allclose(model.K[:2, :2], A, atol=1e-10)
     np.testing.assert_allclose(model.K[:2, 2:], 0.0, atol=1e-10)
-    np.testing.assert_array_equal(model.C, np.eye(2, 12))
+    np.testing.assert_array_equal(model.C, np.eye(2, 13))
     x0 = np.array([[0.3, -0.8]])
     pred = model.rollout(x0, 25)[0]
     exact = np.stack([x0[0] @ np.linalg.matrix_power(A, t).T for t in range(26)])
     np.testing.assert_allclose(pred, exact, atol=1e-10)
+    with pytest.raises(ValueError, match="RBF set"):
+        EdmdRbf(EdmdConfig()).fit(TrainingSet.full(x), FitContext(seed=0))
 
 
-def test_consecutive_pairs_do_not_cross_trajectories() -> None:
-    x = np.arange(2 * 3 * 1, dtype=float).reshape(2, 3, 1)
-    now, nxt = consecutive_pairs(x)
-    np.testing.assert_array_equal(now[:, 0], [0, 1, 3, 4])
-    np.testing.assert_array_equal(nxt[:, 0], [1, 2, 4, 5])
+def test_chunked_gram_equals_the_one_shot_product() -> None:
+    x = affine_trajectories(A, B, 9, 30, seed=2)
+    length = np.array([30, 2, 17, 1, 30, 25, 9, 30, 4])
+    data = TrainingSet(x, length)
+    lift = state_lift(2, small_rbf(x, 5))
+    now = np.concatenate([x[i, : n - 1] for i, n in enumerate(length)])
+    nxt = np.concatenate([x[i, 1:n] for i, n in enumerate(length)])
+    z, z_next = lift.transform(now), lift.transform(nxt)
+    G1, A1, n1 = accumulate_gram(lift, data, max_pairs=10**9)
+    for max_pairs in (1, 7, 40):
+        G, A_, n = accumulate_gram(lift, data, max_pairs=max_pairs)
+        assert n == n1 == data.n_pairs() == now.shape[0]
+        np.testing.assert_allclose(G, z.T @ z, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(A_, z.T @ z_next, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(G, G1, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(A_, A1, rtol=1e-12, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", sorted(MODELS))
-def test_every_registered_model_round_trips_through_arrays(name: str) -> None:
-    """Contract over the whole registry: fit, export, rebuild, identical rollouts."""
-    spec = MODELS[name]
-    x = linear_trajectories(A, 8, 30, seed=2)
-    samples = x.reshape(-1, 2)
-    scaling = StateScaling.fit(samples)
-    rbf = RbfFeatures(kmeans_centers(samples, 6, scaling, seed=0, n_init=1), scaling, eps=1.0)
-    config = spec.estimator.Config.model_validate(tiny_config(name))
-    fitted = spec.estimator(config).fit(x, FitContext(seed=0, rbf=rbf)).model
-    arrays = fitted.to_arrays()
-    assert {"K", "C"} <= set(arrays)
-    rebuilt = spec.fitted.from_arrays(arrays, fitted.attrs())
-    assert fitted.K.shape == (fitted.n_lift, fitted.n_lift)
-    assert fitted.C.shape == (2, fitted.n_lift)
-    np.testing.assert_array_equal(rebuilt.rollout(x[:, 0], 20), fitted.rollout(x[:, 0], 20))
-    assert np.all(np.isfinite(fitted.rollout(x[:, 0], 20)))
+def test_ridge_zero_recovers_an_affine_map_through_the_constant() -> None:
+    x = affine_trajectories(A, B, 15, 30, seed=3)
+    lift = state_lift(2)
+    G, A_, _ = accumulate_gram(lift, TrainingSet.full(x), max_pairs=50)
+    K = solve_koopman(G, A_, 0.0)
+    want = np.zeros((3, 3))
+    want[:2, :2], want[:2, 2], want[2, 2] = A, B, 1.0
+    np.testing.assert_allclose(K, want, atol=1e-9)
 
 
-def tiny_config(name: str) -> dict:
-    """Smallest settings of each family (deep models: a few epochs)."""
-    if name in ("rbf", "rbf_uniform"):
-        return {}
-    return {
-        "n_observables": 4,
-        "hidden_widths": [8],
-        "k": 3,
-        "max_epochs": 2,
-        "windows_per_epoch": 64,
-        "batch_size": 32,
-    }
+def test_dmd_is_exact_on_an_affine_system() -> None:
+    x = affine_trajectories(A, B, 10, 30, seed=4)
+    model = Dmd(EdmdConfig(ridge=0.0)).fit(TrainingSet.full(x), FitContext(seed=0)).model
+    assert model.n_lift == 3
+    test = affine_trajectories(A, B, 4, 80, seed=5)
+    np.testing.assert_allclose(model.rollout(test[:, 0], 79), test, atol=1e-9)
 
 
-def test_edmd_model_exports_its_rbfs() -> None:
-    x = linear_trajectories(A, 4, 10, seed=3)
-    scaling = StateScaling.fit(x.reshape(-1, 2))
-    rbf = RbfFeatures(np.array([[0.0, 0.0], [0.5, 0.5]]), scaling, eps=0.7)
-    model = EdmdRbf(EdmdConfig()).fit(x, FitContext(seed=0, rbf=rbf)).model
-    assert isinstance(model, EdmdRbfModel)
-    assert model.attrs() == {"eps": 0.7, "n_rbf": 2}
+def test_freeze_holds_the_initial_state() -> None:
+    x = affine_trajectories(A, B, 3, 10, seed=6)
+    model = Freeze(FreezeConfig()).fit(TrainingSet.full(x), FitContext(seed=0)).model
+    x0 = np.array([[0.5, -2.0], [3.0, 1e3]])
+    pred = model.rollout(x0, 12)
+    assert pred.shape == (2, 13, 2)
+    np.testing.assert_array_equal(pred, np.repeat(x0[:, None], 13, axis=1))
+    np.testing.assert_array_equal(model.spectrum(), [1.0, 1.0])
+
+
+def test_edmd_uses_only_the_task_windows() -> None:
+    # samples past each window are garbage; the fit must not read them
+    x = affine_trajectories(A, B, 12, 40, seed=7)
+    length = np.random.default_rng(0).integers(5, 41, size=12)
+    garbage = x.copy()
+    for i, n in enumerate(length):
+        garbage[i, n:] = 1e6 * (i + 1)
+    model = fit_edmd(state_lift(2), TrainingSet(garbage, length), 0.0)
+    np.testing.assert_allclose(model.K[:2, :2], A, atol=1e-9)
+    np.testing.assert_allclose(model.K[:2, 2], B, atol=1e-9)
+
+
+def test_pair_chunks_respect_each_window() -> None:
+    x = np.arange(3 * 6, dtype=float).reshape(3, 6, 1)
+    data = TrainingSet(x, np.array([3, 1, 5]))
+    assert data.n_pairs() == 2 + 0 + 4
+    now, nxt = next(data.pair_chunks())
+    np.testing.assert_array_equal(now[:, 0], [0, 1, 12, 13, 14, 15])
+    np.testing.assert_array_equal(nxt[:, 0], [1, 2, 13, 14, 15, 16])
+    # chunks hold whole trajectories: max_pairs=1 gives one chunk per usable trajectory
+    chunks = list(data.pair_chunks(max_pairs=1))
+    assert len(chunks) == 2
+    np.testing.assert_array_equal(chunks[0][1][:, 0], [1, 2])
+    np.testing.assert_array_equal(chunks[1][0][:, 0], [12, 13, 14, 15])
+    for a, b in chunks:  # every pair is one step of one trajectory
+        np.testing.assert_array_equal(b - a, 1.0)
+    np.testing.assert_array_equal(
+        data.sample_mask(), [[1, 1, 1, 0, 0, 0], [1, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 0]]
+    )
+    np.testing.assert_array_equal(data.samples()[:, 0], [0, 1, 2, 6, 12, 13, 14, 15, 16])
+    assert data.focus_samples() is None
+    full = TrainingSet.full(x)
+    assert full.length.tolist() == [6, 6, 6] and full.n_pairs() == 15
+
+
+def test_no_pairs_is_an_error() -> None:
+    x = np.zeros((2, 5, 2))
+    with pytest.raises(ValueError, match="no consecutive pairs"):
+        fit_edmd(state_lift(2), TrainingSet(x, np.array([1, 1])), 0.0)
 
 
 def test_ridge_path_matches_least_squares_when_well_conditioned() -> None:
     rng = np.random.default_rng(4)
     z = rng.normal(size=(500, 8))
     z_next = rng.normal(size=(500, 8))
-    exact = fit_linear_map(z, z_next, 0.0)
-    np.testing.assert_allclose(fit_linear_map(z, z_next, 1e-12), exact, atol=1e-9)
+    G, A_ = z.T @ z, z.T @ z_next
+    exact = solve_koopman(G, A_, 0.0)
+    np.testing.assert_allclose(exact, np.linalg.lstsq(z, z_next, rcond=None)[0].T, atol=1e-10)
+    np.testing.assert_allclose(solve_koopman(G, A_, 1e-12), exact, atol=1e-9)
     # a large ridge shrinks K towards zero
-    assert np.linalg.norm(fit_linear_map(z, z_next, 10.0)) < 0.2 * np.linalg.norm(exact)
+    assert np.linalg.norm(solve_koopman(G, A_, 10.0)) < 0.2 * np.linalg.norm(exact)
+
+
+def test_ridge_is_relative_to_the_scale_of_the_observables() -> None:
+    rng = np.random.default_rng(5)
+    z = rng.normal(size=(300, 4))
+    z_next = z @ rng.normal(size=(4, 4)) + 0.1 * rng.normal(size=(300, 4))
+    d = np.array([1e-3, 1.0, 1e3, 1e5])
+    K = solve_koopman(z.T @ z, z.T @ z_next, 1e-2)
+    # the same data in other units: K transforms by the similarity, the ridge does not bite
+    zs, zs_next = z * d, z_next * d
+    Ks = solve_koopman(zs.T @ zs, zs.T @ zs_next, 1e-2)
+    np.testing.assert_allclose(Ks, d[:, None] * K / d[None, :], rtol=1e-8, atol=1e-12)
 
 
 def test_round_off_ridge_is_refused() -> None:
-    from pydantic import ValidationError
+    G = np.eye(3)
+    with pytest.raises(ValueError, match="below"):
+        solve_koopman(G, G, MIN_RIDGE / 10)
 
-    with pytest.raises(ValidationError, match="at least 1e-12"):
-        EdmdConfig(ridge=1e-15)
+
+def test_spectral_bound_of_the_linear_fits() -> None:
+    unstable = np.array([[1.05, 0.0], [0.0, 0.5]])
+    x = linear_trajectories(unstable, 6, 20, seed=8)
+    data = TrainingSet.full(x)
+    free = Dmd(EdmdConfig(ridge=0.0, spectral_radius_max=None)).fit(data, FitContext(0)).model
+    np.testing.assert_allclose(free.K[:2, :2], unstable, atol=1e-9)
+    bounded = Dmd(EdmdConfig(ridge=0.0)).fit(data, FitContext(0)).model
+    assert np.max(np.abs(bounded.spectrum())) <= 1.0 + 1e-9
+    # only the unstable mode moved
+    lam = np.sort(np.abs(bounded.spectrum()))
+    np.testing.assert_allclose(lam, [0.5, 1.0, 1.0], atol=1e-9)

@@ -10,8 +10,12 @@ import pytest
 import zarr
 
 from koopcli.errors import ArtefactError
+from koopcli.io import artefacts as a
 from koopcli.io import store
 from koopcli.io.artefacts import Split, read_trajectories, write_trajectories
+from koopcli.models import LinearKoopman
+from koopcli.observables import state_lift
+from koopcli.observables.rbf import RbfLift, StateScaling
 
 
 def write_small(path: Path, value: float = 1.0) -> None:
@@ -19,6 +23,7 @@ def write_small(path: Path, value: float = 1.0) -> None:
     split = Split(t=t, x=np.full((2, 5, 2), value))
     attrs = {
         "system": "block",
+        "entry": "block",
         "state_names": ["x", "xdot"],
         "state_units": ["m", "m/s"],
         "dt": 0.1,
@@ -107,3 +112,137 @@ def test_chunks_stay_few_for_big_arrays() -> None:
     chunks = store._chunks(big)
     n_chunks = np.prod([-(-s // c) for s, c in zip(big.shape, chunks, strict=True)])
     assert n_chunks <= 8
+
+
+def test_default_paths() -> None:
+    d = Path("data")
+    assert a.trajectories_path(d, "peg_wide") == d / "peg_wide" / "trajectories.zarr"
+    assert a.rbf_path(d, "peg", "combined") == d / "peg" / "rbf" / "combined.zarr"
+    assert a.model_path(d, "peg", "dkn") == d / "peg" / "models" / "dkn.zarr"
+    assert a.eval_path(d, "block") == d / "block" / "eval.zarr"
+    assert a.metrics_path(d, "block") == d / "block" / "metrics.json"
+    assert a.plots_path(d, "block", "rbf") == d / "block" / "curves" / "rbf.csv"
+    assert a.history_path(d, "block", "dkn") == d / "block" / "plots" / "dkn_train.csv"
+    assert a.timing_path(d, "block", "evaluate") == d / "block" / "timing" / "evaluate.json"
+
+
+def test_per_sample_and_per_trajectory_arrays_round_trip(tmp_path: Path) -> None:
+    t = np.arange(6) * 0.1
+    x = np.random.default_rng(0).normal(size=(3, 6, 2))
+    split = Split(
+        t=t,
+        x=x,
+        per_sample={"contact": np.zeros((3, 6), np.int8)},
+        per_trajectory={"task_end": np.array([5, 3, 1]), "left_domain": np.array([0, 1, 0], bool)},
+    )
+    attrs = {
+        "system": "block",
+        "entry": "other",
+        "state_names": ["x", "xdot"],
+        "state_units": ["m", "m/s"],
+        "dt": 0.1,
+        "params": {},
+        "fingerprint": "f",
+    }
+    path = tmp_path / "t.zarr"
+    write_trajectories(path, split, split, attrs)
+    data = read_trajectories(path, "other")
+    assert data.fingerprint == "f"
+    np.testing.assert_array_equal(data.train.x, x)
+    assert data.val.per_sample["contact"].dtype == np.int8
+    np.testing.assert_array_equal(data.val.per_trajectory["task_end"], [5, 3, 1])
+    assert data.val.per_trajectory["left_domain"].dtype == bool
+    np.testing.assert_array_equal(data.train.length(), [6, 4, 2])
+    with pytest.raises(ArtefactError, match="holds study entry 'other', not 'block'"):
+        read_trajectories(path, "block")
+
+
+def test_strided_split_divides_the_sample_indices() -> None:
+    x = np.arange(2 * 11, dtype=float).reshape(2, 11, 1)
+    split = Split(
+        t=np.arange(11) * 0.1,
+        x=x,
+        per_sample={"contact": np.arange(22).reshape(2, 11)},
+        per_trajectory={
+            "task_end": np.array([10, 7]),
+            "first_two_point": np.array([-1, 6]),
+            "eval_end": np.array([10, 6]),
+            "inserted": np.array([3, 4]),
+        },
+    )
+    s = split.strided(5)
+    np.testing.assert_array_equal(s.t, [0.0, 0.5, 1.0])
+    np.testing.assert_array_equal(s.x[1, :, 0], [11, 16, 21])
+    np.testing.assert_array_equal(s.per_sample["contact"][0], [0, 5, 10])
+    # sample k of the strided grid is sample 5 k: indices floor-divide, -1 stays -1
+    np.testing.assert_array_equal(s.per_trajectory["task_end"], [2, 1])
+    np.testing.assert_array_equal(s.per_trajectory["first_two_point"], [-1, 1])
+    np.testing.assert_array_equal(s.per_trajectory["eval_end"], [2, 1])
+    np.testing.assert_array_equal(s.per_trajectory["inserted"], [3, 4])  # not an index
+    np.testing.assert_array_equal(s.length(), [3, 2])
+    # a task window's last sample stays inside the strided trajectory
+    assert np.all(s.x[np.arange(2), s.length() - 1, 0] <= x[np.arange(2), [10, 7], 0])
+
+
+def rbf_member(seed: int) -> RbfLift:
+    rng = np.random.default_rng(seed)
+    return RbfLift(rng.normal(size=(4, 2)), StateScaling(rng.normal(size=2), np.ones(2)), 0.5)
+
+
+def test_rbf_set_round_trips_every_member(tmp_path: Path) -> None:
+    path = tmp_path / "rbf.zarr"
+    members = [rbf_member(0), rbf_member(1)]
+    a.write_rbf(
+        path,
+        members,
+        {"entry": "block", "model": "rbf", "fingerprint": "f", "inputs": {"trajectories": "t"}},
+    )
+    back = a.read_rbf(path, "block", "rbf")
+    assert back.fingerprint == "f" and len(back.members) == 2
+    x = np.random.default_rng(2).normal(size=(5, 2))
+    for m, b in zip(members, back.members, strict=True):
+        np.testing.assert_array_equal(b.transform(x), m.transform(x))
+    with pytest.raises(ArtefactError, match="holds model 'rbf', not 'combined'"):
+        a.read_rbf(path, "block", "combined")
+    with pytest.raises(
+        ArtefactError, match="run `koop cluster-rbf --system block --model rbf_large` first"
+    ):
+        a.read_rbf(tmp_path / "none.zarr", "block", "rbf_large")
+
+
+def test_model_artefact_checks(tmp_path: Path) -> None:
+    path = tmp_path / "m.zarr"
+    model = LinearKoopman(np.eye(3), np.eye(2, 3), state_lift(2))
+    attrs = {
+        "entry": "block",
+        "model": "dmd",
+        "stride": 1,
+        "dt_model": 0.01,
+        "inputs": {"trajectories": "t"},
+        "fingerprint": "f",
+    }
+    a.write_model(path, [model], attrs)
+    assert len(a.read_model(path, "block", "dmd").members) == 1
+    with pytest.raises(ArtefactError, match="holds model 'dmd', not 'poly'"):
+        a.read_model(path, "block", "poly")
+    group = zarr.open_group(str(path), mode="r+")
+    group.attrs["members"] = [{"kind": "gaussian_process"}]
+    with pytest.raises(ArtefactError, match="unknown model kind 'gaussian_process'"):
+        a.read_model(path, "block", "dmd")
+    group.attrs["members"] = [{"kind": "linear", "lift": {"kind": "identity", "n_state": 2}}]
+    with pytest.raises(ArtefactError, match="cannot be rebuilt as a 'dmd' model"):
+        a.read_model(path, "block", "dmd")
+    group.attrs["members"] = []
+    with pytest.raises(ArtefactError, match="holds no members"):
+        a.read_model(path, "block", "dmd")
+    a.write_model(path, [model], {**attrs, "inputs": {}})
+    with pytest.raises(ArtefactError, match="does not name its trajectories"):
+        a.read_model(path, "block", "dmd")
+    with pytest.raises(ArtefactError, match="run `koop train --system block --model dmd`"):
+        a.read_model(tmp_path / "none.zarr", "block", "dmd")
+
+
+def test_require_fresh() -> None:
+    a.require_fresh("m.zarr", "trajectories", "abc", "abc")
+    with pytest.raises(ArtefactError, match="m.zarr: stale"):
+        a.require_fresh("m.zarr", "trajectories", "abc", "abd")

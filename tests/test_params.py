@@ -1,36 +1,63 @@
-"""params.yaml validation: the shipped file passes, bad input names the field."""
+"""params.yaml validation: the shipped files pass, bad input names the field."""
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
+from typing import Any
 
 import pytest
 import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from koopcli.errors import ParamsError
-from koopcli.params import load_params, parse_params
+from koopcli.models import MODELS
+from koopcli.params import Params, fingerprint, load_params, parse_params
+from koopcli.systems import SYSTEMS
 
 from .conftest import tiny_params_dict
 
 ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = [ROOT / "params.yaml", ROOT / "ci" / "smoke-params.yaml"]
 
 
-def test_shipped_params_validate() -> None:
-    params = load_params(ROOT / "params.yaml")
-    for system in params.systems:
-        assert params.simulation(system).n_train > 0
-        assert params.clustering(system).n_centers > 0
-        for model in params.models:
-            assert params.model_config_for(system, model) is not None
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_params_validate(path: Path) -> None:
+    params = load_params(path)
+    assert params.systems and params.all_models
+    for entry, module in params.systems.items():
+        assert module in SYSTEMS and params.module(entry) == module
+        assert isinstance(params.simulation(entry), SYSTEMS[module].Config)
+        assert params.simulation(entry).n_train > 0
+        assert params.stride(entry) >= 1
+        for model in params.top.rbf_models:
+            assert params.rbf_set(entry, model).n_centers > 0
+        for model in params.all_models:
+            config = params.model_config_for(entry, model)
+            assert isinstance(config, MODELS[model].estimator.Config)
 
 
-def test_shipped_params_cover_every_key_dvc_declares() -> None:
-    raw = yaml.safe_load((ROOT / "params.yaml").read_text())
-    for system in raw["systems"]:
-        assert system in raw["simulate"] and system in raw["cluster_rbf"]
-        assert "stride" in raw["train"][system]
-        for model in raw["models"]:
-            assert model in raw["train"][system], f"train.{system}.{model} missing"
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_params_cover_every_key_dvc_declares(path: Path) -> None:
+    raw = yaml.safe_load(path.read_text())
+    assert isinstance(raw["systems"], dict)
+    for entry in raw["systems"]:
+        assert entry in raw["simulate"]
+        assert "stride" in raw["train"][entry]
+        for model in raw["models"] + raw["rbf_models"]:
+            assert model in raw["train"][entry], f"train.{entry}.{model} missing"
+        for model in raw["rbf_models"]:
+            assert model in raw["cluster_rbf"][entry], f"cluster_rbf.{entry}.{model} missing"
+
+
+def test_tiny_params_validate() -> None:
+    params = parse_params(tiny_params_dict())
+    assert isinstance(params, Params)
+    assert params.all_models == ("freeze", "dmd", "knn", "poly", "rbf", "rbf_uniform")
+    assert params.rbf_set("block", "rbf_uniform").placement == "uniform"
+    assert params.model_config_for("block", "knn").k == 2
+    assert params.evaluate.horizons == (10, 50)
 
 
 def bad(mutate) -> str:
@@ -46,36 +73,205 @@ def test_negative_mass_names_the_field_and_value() -> None:
     assert msg == "params.yaml: simulate.block.mass: Input should be greater than 0 (got -1)"
 
 
-def test_typo_is_refused() -> None:
-    msg = bad(lambda r: r["cluster_rbf"]["block"].update(n_centres=10))
-    assert "cluster_rbf.block.n_centres: Extra inputs are not permitted" in msg
+def test_typos_are_refused_in_every_block() -> None:
+    msg = bad(lambda r: r["cluster_rbf"]["block"]["rbf"].update(n_centres=10))
+    assert "cluster_rbf.block.rbf.n_centres: Extra inputs are not permitted" in msg
+    msg = bad(lambda r: r["train"]["block"]["knn"].update(kk=3))
+    assert msg == "params.yaml: train.block.knn.kk: Extra inputs are not permitted (got 3)"
+    msg = bad(lambda r: r["simulate"]["block"].update(masss=1.0))
+    assert "simulate.block.masss: Extra inputs are not permitted" in msg
+    msg = bad(lambda r: r["evaluate"].update(horizon=[3]))
+    assert "evaluate.horizon: Extra inputs are not permitted" in msg
+    msg = bad(lambda r: r.update(sead=1))
+    assert "sead: Extra inputs are not permitted" in msg
 
 
 def test_every_bad_field_gets_its_own_line() -> None:
     def two(r):
         r["simulate"]["block"]["mass"] = 0
-        r["evaluate"]["confidence"] = 2
+        r["train"]["block"]["poly"]["degree"] = 1
 
     lines = bad(two).splitlines()
     assert len(lines) == 2
     assert any("simulate.block.mass" in line for line in lines)
-    assert any("evaluate.confidence" in line for line in lines)
+    assert any("train.block.poly.degree" in line for line in lines)
+    lines = bad(lambda r: r["evaluate"].update(confidence=2, n_boot=1)).splitlines()
+    assert len(lines) == 2
 
 
-def test_unknown_system_and_missing_section() -> None:
-    assert "unknown system 'cube'" in bad(lambda r: r.update(systems=["cube"]))
-    assert "unknown model 'gp'" in bad(lambda r: r.update(models=["gp"]))
+def test_systems_must_map_entries_to_known_modules() -> None:
+    assert "systems: Input should be a valid dictionary" in bad(
+        lambda r: r.update(systems=["block"])
+    )
+    msg = bad(lambda r: r.update(systems={"block": "cube"}))
+    assert "systems.block: unknown system 'cube'" in msg and "'block', 'peg'" in msg
+
+
+def test_a_model_in_the_wrong_list_names_the_right_one() -> None:
+    def rbf_in_models(r):
+        r["models"].append("rbf")
+        r["rbf_models"].remove("rbf")
+
+    msg = bad(rbf_in_models)
+    assert "models: 'rbf' lifts with an RBF set; list it under rbf_models" in msg
+
+    def dmd_in_rbf_models(r):
+        r["rbf_models"].append("dmd")
+        r["models"].remove("dmd")
+
+    msg = bad(dmd_in_rbf_models)
+    assert "rbf_models: 'dmd' does not lift with an RBF set; list it under models" in msg
+    assert "unknown model 'gp'" in bad(lambda r: r["models"].append("gp"))
+    assert "'dmd' is listed twice" in bad(lambda r: r["models"].append("dmd"))
+
+
+def test_missing_blocks_are_named() -> None:
+    msg = bad(lambda r: r["train"]["block"].pop("poly"))
+    assert msg.startswith("params.yaml: train.block.poly: missing (model 'poly' is in the study")
+    msg = bad(lambda r: r["cluster_rbf"]["block"].pop("rbf_uniform"))
+    assert "cluster_rbf.block.rbf_uniform: missing (model 'rbf_uniform' is in rbf_models)" in msg
     assert "simulate.block: missing" in bad(lambda r: r["simulate"].pop("block"))
+    assert "train.block: missing" in bad(lambda r: r["train"].pop("block"))
+
+
+def test_blocks_for_things_outside_the_study_are_refused() -> None:
+    msg = bad(lambda r: r["train"]["block"].update(dkn={}))
+    assert "train.block.dkn: not a model of the study" in msg
+    msg = bad(lambda r: r["cluster_rbf"]["block"].update(combined={}))
+    assert "cluster_rbf.block.combined: 'combined' is not in rbf_models" in msg
+    msg = bad(lambda r: r["simulate"].update(peg={}))
+    assert "simulate.peg: 'peg' is not in systems" in msg
+
+
+@pytest.mark.parametrize("stride", [0, -1, True, "2", 1.5])
+def test_stride_must_be_a_positive_integer(stride: Any) -> None:
+    msg = bad(lambda r: r["train"]["block"].update(stride=stride))
+    assert "train.block.stride: must be an integer >= 1" in msg
+
+
+def test_variants_of_one_module_are_separate_entries() -> None:
+    raw = tiny_params_dict()
+    raw["systems"]["slow"] = "block"
+    raw["simulate"]["slow"] = {**raw["simulate"]["block"], "mass": 5.0}
+    raw["cluster_rbf"]["slow"] = copy.deepcopy(raw["cluster_rbf"]["block"])
+    raw["train"]["slow"] = {**copy.deepcopy(raw["train"]["block"]), "stride": 2}
+    params = parse_params(raw)
+    assert params.module("slow") == "block"
+    assert params.simulation("slow").mass == 5.0 and params.simulation("block").mass == 1.0
+    assert (params.stride("block"), params.stride("slow")) == (1, 2)
+
+
+def test_accessors_name_the_entries_and_models() -> None:
+    params = parse_params(tiny_params_dict())
+    with pytest.raises(ParamsError, match=r"'peg' is not a study entry; choose one of \['block'\]"):
+        params.simulation("peg")
+    with pytest.raises(ParamsError, match="train.block.dkn: missing"):
+        params.model_config_for("block", "dkn")
+    with pytest.raises(ParamsError, match="cluster_rbf.block.dmd: missing"):
+        params.rbf_set("block", "dmd")
+    assert params.dump()["systems"] == {"block": "block"}
+    assert fingerprint(params.dump()) == fingerprint(parse_params(tiny_params_dict()).dump())
 
 
 def test_file_errors(tmp_path: Path) -> None:
     with pytest.raises(ParamsError, match="params file not found"):
         load_params(tmp_path / "nope.yaml")
+    with pytest.raises(ParamsError, match="is a directory"):
+        load_params(tmp_path)
     broken = tmp_path / "broken.yaml"
     broken.write_text("seed: [1,\n")
     with pytest.raises(ParamsError, match="not valid YAML"):
         load_params(broken)
+    assert "\n" not in str(pytest.raises(ParamsError, load_params, broken).value)
     scalar = tmp_path / "scalar.yaml"
     scalar.write_text("3\n")
     with pytest.raises(ParamsError, match="expected a mapping"):
         load_params(scalar)
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"\xff\xfe\x00seed")
+    with pytest.raises(ParamsError, match="cannot be read"):
+        load_params(binary)
+
+
+@pytest.mark.parametrize("model", ["dmd", "poly", "rbf"])
+def test_round_off_ridge_is_a_params_error(model: str) -> None:
+    bad(lambda r: r["train"]["block"][model].update(ridge=1e-15))
+
+
+# --- property: parse_params raises ParamsError or returns Params, nothing else ------------
+
+scalars = (
+    st.none()
+    | st.booleans()
+    | st.integers(-3, 10**6)
+    | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=8)
+    | st.sampled_from(["block", "peg", "rbf", "dmd", "kmeans", "contact", "nearest", "auto", "cpu"])
+)
+values = st.recursive(
+    scalars,
+    lambda inner: (
+        st.lists(inner, max_size=4)
+        | st.dictionaries(
+            st.text(max_size=8) | st.sampled_from(["block", "rbf", "stride"]), inner, max_size=4
+        )
+    ),
+    max_leaves=12,
+)
+
+
+def _paths(tree: Any, prefix: tuple = ()) -> list[tuple]:
+    out = [prefix]
+    if isinstance(tree, dict):
+        for key, value in tree.items():
+            out += _paths(value, (*prefix, key))
+    return out
+
+
+def _set(tree: dict, path: tuple, value: Any) -> None:
+    for key in path[:-1]:
+        tree = tree[key]
+    tree[path[-1]] = value
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_any_edit_of_valid_params_gives_params_or_a_params_error(data) -> None:
+    raw = tiny_params_dict()
+    for _ in range(data.draw(st.integers(1, 3))):
+        paths = [p for p in _paths(raw) if p]
+        path = data.draw(st.sampled_from(paths))
+        action = data.draw(st.sampled_from(["set", "drop", "add"]))
+        if action == "drop":
+            parent = raw
+            for key in path[:-1]:
+                parent = parent[key]
+            parent.pop(path[-1], None)
+        elif action == "add" and isinstance(_get(raw, path), dict):
+            _get(raw, path)[data.draw(st.text(max_size=6))] = data.draw(values)
+        else:
+            _set(raw, path, data.draw(values))
+    _check_parse(raw)
+
+
+@settings(max_examples=200, deadline=None)
+@given(values)
+def test_any_document_gives_params_or_a_params_error(doc) -> None:
+    _check_parse(doc)
+    if isinstance(doc, dict):
+        _check_parse({**tiny_params_dict(), **doc})
+
+
+def _get(tree: dict, path: tuple) -> Any:
+    for key in path:
+        tree = tree[key]
+    return tree
+
+
+def _check_parse(raw: Any) -> None:
+    try:
+        result = parse_params(raw)
+    except ParamsError as exc:
+        assert str(exc).startswith("params.yaml: "), "a ParamsError that names no source"
+    else:
+        assert isinstance(result, Params)

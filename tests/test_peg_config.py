@@ -48,6 +48,9 @@ def test_config_is_frozen_and_forbids_unknown_keys():
         ("friction_velocity", 0.0),
         ("gravity", -9.81),
         ("radius_c", 0.0),
+        ("radius_a", -1e-4),
+        ("side_fade", 0.0),
+        ("side_fade", -2e-4),
         ("tilt_max_deg", -1.0),
         ("drop_height", (0.02, 0.002)),
         ("drop_height", (0.0, 0.01)),
@@ -78,9 +81,19 @@ def test_too_coarse_dt_is_refused_with_what_to_lower():
     [
         ({"chamfer_width": 5e-4}, "radius_a"),
         ({"hole_depth": 6e-3}, "hole_depth"),
-        ({"radius_c": 6e-3, "peg_width": 0.02}, "radius_c"),
+        ({"side_fade": 6e-3, "peg_width": 0.02}, "side_fade"),
+        ({"side_fade": 3e-3, "peg_width": 0.05, "peg_length": 0.01}, "side_fade"),
     ],
 )
 def test_inconsistent_geometry_is_refused(kwargs, name):
     with pytest.raises(ValidationError, match=name):
         PegConfig(**kwargs)
+
+
+def test_sharp_a_and_the_fade_length_reach_the_geometry():
+    cfg = PegConfig(radius_a=0.0, side_fade=1e-4)
+    geo = Peg(cfg).geometry
+    assert geo.radius_a == 0.0 and geo.side_fade == 1e-4
+    assert PegConfig().side_fade == 2e-4  # ~sqrt(2 r_C d): where a rigid C meets the corner
+    # A large rounding is no longer refused for the fade's sake: only the fade needs room.
+    PegConfig(radius_c=6e-3)

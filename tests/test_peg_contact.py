@@ -21,8 +21,8 @@ from koopcli.systems.peg import (
     penetration_depth,
     two_point_contact,
 )
-from koopcli.systems.peg_contact import _rhs
-from koopcli.systems.peg_jacobian import _rhs_jac
+from koopcli.systems.peg.contact import _rhs
+from koopcli.systems.peg.jacobian import _rhs_jac
 
 GEO = PegGeometry()
 W, L = GEO.peg_width, GEO.peg_length
@@ -72,14 +72,32 @@ def _on_chamfer_face(p: np.ndarray) -> bool:
     return 0.0 < u < 1.0 and np.linalg.norm(q - (a + u * (b - a))) < 1e-3
 
 
-def _check_label(x: np.ndarray, label: int, pen: float) -> None:
-    """Check ``label`` against the polygon; ``pen`` is the state's penetration depth."""
+def _corners_in_env(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Points (..., 2) inside the polygon grown and shrunk by round-off, (...) each.
+
+    The sign of matplotlib's radius depends on the path's orientation: use both. One
+    call for many points (the offset path is built once per call).
+    """
+    flat = corners.reshape(-1, 2)
+    grown = ENV.contains_points(flat, radius=2 * EPS)
+    shrunk = ENV.contains_points(flat, radius=-2 * EPS)
+    return grown.reshape(corners.shape[:-1]), shrunk.reshape(corners.shape[:-1])
+
+
+def _check_label(
+    x: np.ndarray,
+    label: int,
+    pen: float,
+    in_env: tuple[np.ndarray, np.ndarray] | None = None,
+) -> None:
+    """Check ``label`` against the polygon; ``pen`` is the state's penetration depth.
+
+    ``in_env``: ``_corners_in_env(_corners(x))`` if already computed.
+    """
     if 0.0 < pen < 10 * EPS:
         return  # grazing contact, below what the polygon test resolves
     corners = _corners(x)
-    # The sign of matplotlib's radius depends on the path's orientation: use both.
-    grown = ENV.contains_points(corners, radius=2 * EPS)
-    shrunk = ENV.contains_points(corners, radius=-2 * EPS)
+    grown, shrunk = _corners_in_env(corners) if in_env is None else in_env
     in_hard = grown | shrunk
     in_soft = grown & shrunk
     if in_hard.any() != in_soft.any():
@@ -119,10 +137,11 @@ def test_labels_agree_with_the_geometry(drops):
     assert np.all(counts > 0), counts  # every label occurs in a dozen drops
     pen = penetration_depth(GEO, drops.x)
     # Every sample in contact; free-flight samples every 10th (they are many and alike).
-    for i, k in np.argwhere(labels > 0):
-        _check_label(drops.x[i, k], labels[i, k], pen[i, k])
-    for i, k in np.argwhere(labels == 0)[::10]:
-        _check_label(drops.x[i, k], 0, pen[i, k])
+    idx = np.vstack([np.argwhere(labels > 0), np.argwhere(labels == 0)[::10]])
+    states = drops.x[idx[:, 0], idx[:, 1]]
+    grown, shrunk = _corners_in_env(np.array([_corners(x) for x in states]))
+    for n, (i, k) in enumerate(idx):
+        _check_label(states[n], labels[i, k], pen[i, k], (grown[n], shrunk[n]))
 
 
 def test_label_zero_means_no_penetration(drops):

@@ -16,7 +16,7 @@ from koopcli.systems.peg import (
     penetration_depth,
     state_derivative,
 )
-from koopcli.systems.peg_integrate import integrate_fast
+from koopcli.systems.peg.integrate import integrate_fast
 
 GEO = PegGeometry()
 A = GEO.half_hole
@@ -24,6 +24,7 @@ W = GEO.peg_width
 L = GEO.peg_length
 YC = -GEO.chamfer_depth
 OCY = GEO.rounding_centres()[1][1]
+FADE = GEO.side_fade
 MIRROR = np.array([-1.0, 1.0, -1.0, -1.0, 1.0, -1.0])
 
 
@@ -90,9 +91,9 @@ def _single_impacts() -> dict[str, list[float]]:
         + [0.0, 0.0, -0.5, 0.0],
         "corner on rounded C": [-A - 0.3e-3 + W / 2, YC + 1e-3 + L / 2, 0.0, 0.0, -0.5, 0.0],
         "side on rounded C": [x, y, th, -0.3, 0.0, 0.0],
-        # The corner half a radius below the rounding's centre: contact in the fade zone.
-        "side on C near the corner": [-A + W / 2 + 0.3e-3, OCY - 0.5e-3 + L / 2, 0.0, -0.3]
-        + [0.0, 0.0],
+        # The corner half a fade length below the rounding's centre: contact in the fade.
+        "side on C near the corner": [-A + W / 2 + 0.3e-3, OCY - 0.5 * FADE + L / 2, 0.0]
+        + [-0.3, 0.0, 0.0],
     }
 
 
@@ -114,7 +115,7 @@ def test_energy_is_conserved_without_damping_friction_and_gravity(case, x0):
 
 
 def test_side_contact_near_a_corner_exercises_the_fade_window():
-    """The 'side on C near the corner' impact must pass through 0 < u < radius_c."""
+    """The 'side on C near the corner' impact must pass through 0 < u < side_fade."""
     cfg = PegConfig(damping=0.0, friction_coefficient=0.0, gravity=0.0, rtol=1e-10, atol=1e-13)
     peg = Peg(cfg)
     x0 = np.array([_single_impacts()["side on C near the corner"]])
@@ -125,7 +126,7 @@ def test_side_contact_near_a_corner_exercises_the_fade_window():
     xi_y = -s * (ocx - x[:, 0]) + c * (ocy - x[:, 1])
     delta = GEO.radius_c - (-xi_x - W / 2)  # rounded C into the left side
     u = xi_y + L / 2
-    assert np.any((delta > 0) & (u > 0) & (u < GEO.radius_c))
+    assert np.any((delta > 0) & (u > 0) & (u < FADE))
 
 
 def test_mirrored_drop_gives_the_mirrored_trajectory(drops):

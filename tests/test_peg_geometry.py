@@ -125,6 +125,23 @@ def test_min_two_point_depth():
     assert GEO.min_two_point_depth == pytest.approx(6.403e-3, abs=1e-6)
 
 
+def test_attrs_without_side_fade_take_the_default():
+    """Data written before ``side_fade`` existed still rebuild (with today's default)."""
+    attrs = GEO.to_attrs()
+    assert attrs["side_fade"] == 2e-4
+    del attrs["side_fade"]
+    assert PegGeometry.from_attrs(attrs) == GEO
+
+
+@pytest.mark.parametrize(
+    "kwargs", [{"radius_a": -1e-4}, {"radius_c": 0.0}, {"side_fade": 0.0}, {"side_fade": -1.0}]
+)
+def test_bad_radii_and_fade_are_refused(kwargs):
+    with pytest.raises(ValueError, match=next(iter(kwargs))):
+        PegGeometry(**kwargs)
+    PegGeometry(radius_a=0.0)  # a sharp A is allowed
+
+
 def test_attrs_are_plain_json_and_round_trip():
     attrs = GEO.to_attrs()
     text = json.dumps(attrs)

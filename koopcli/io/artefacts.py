@@ -1,14 +1,16 @@
 """The artefact contract: what each stage writes and how it is read back.
 
-- ``data/<system>/trajectories.zarr``: groups ``train``/``val`` with ``t`` (n_steps,) and
-  ``x`` (n_traj, n_steps, n_state) float64, plus optional per-sample (n_traj, n_steps)
-  and per-trajectory (n_traj,) arrays; attrs ``system``, ``state_names``, ``state_units``,
-  ``dt``, ``params``.
-- ``data/<system>/rbf.zarr``: ``centers`` (n_rbf, n_state) in state units, ``scale_mean``,
-  ``scale_std``, attr ``eps``; the other centre sets as ``centers_<set>`` with ``eps_<set>``.
-- ``data/<system>/models/<model>.zarr``: ``K``, ``C`` and what lifts a state; attrs with
-  the model params.
-- ``data/<system>/eval/<model>.zarr``: predicted states of every validation trajectory.
+- ``data/<entry>/trajectories.zarr``: groups ``train``/``val`` with ``t`` (n_steps,) and
+  ``x`` (n_traj, n_steps, n_state) float64, plus per-sample (n_traj, n_steps) and
+  per-trajectory (n_traj,) arrays (``task_end``, ``eval_end``: the study's windows);
+  attrs ``system`` (the module), ``entry``, ``state_names``, ``state_units``, ``dt``,
+  ``params``.
+- ``data/<entry>/rbf/<model>.zarr``: the model's RBF set, one member per replicate.
+- ``data/<entry>/models/<model>.zarr``: the fitted model, one member per replicate.
+- ``data/<entry>/eval.zarr``: per model, the first member's predicted validation states
+  and every member's per-drop errors; ``data/<entry>/metrics.json`` the summaries.
+- ``data/<entry>/timing/<stage>.json``: wall times and host facts, outside DVC's outputs,
+  so every artefact above is byte-stable for the same inputs.
 
 Every artefact also stores a ``fingerprint`` and the fingerprints of its ``inputs``, so a
 reader can tell an artefact made from other upstream data (stale) from a current one.
@@ -16,6 +18,8 @@ reader can tell an artefact made from other upstream data (stale) from a current
 
 from __future__ import annotations
 
+import json
+import platform
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,41 +28,53 @@ import numpy as np
 from pydantic import ValidationError
 
 from koopcli.errors import ArtefactError
-from koopcli.io.store import Artefact, open_group, write_group
-from koopcli.models import ModelSpec
-from koopcli.models.base import KoopmanModel
-from koopcli.observables.rbf import RbfFeatures, StateScaling
+from koopcli.io.store import Artefact, open_group, write_file_atomic, write_group
+from koopcli.models import FITTED, FittedModel
+from koopcli.observables import lift_from_arrays
+from koopcli.observables.rbf import RbfLift
 from koopcli.systems import System, get_system
 
-MAIN_RBF_SET = "kmeans"
+INDEX_KEYS = ("task_end", "eval_end", "first_two_point")
+"""Per-trajectory arrays that hold sample indices (divided by the stride with the data)."""
 
 
-def trajectories_path(data_dir: Path, system: str) -> Path:
-    return data_dir / system / "trajectories.zarr"
+def trajectories_path(data_dir: Path, entry: str) -> Path:
+    return data_dir / entry / "trajectories.zarr"
 
 
-def rbf_path(data_dir: Path, system: str) -> Path:
-    return data_dir / system / "rbf.zarr"
+def rbf_path(data_dir: Path, entry: str, model: str) -> Path:
+    return data_dir / entry / "rbf" / f"{model}.zarr"
 
 
-def model_path(data_dir: Path, system: str, model: str) -> Path:
-    return data_dir / system / "models" / f"{model}.zarr"
+def model_path(data_dir: Path, entry: str, model: str) -> Path:
+    return data_dir / entry / "models" / f"{model}.zarr"
 
 
-def eval_path(data_dir: Path, system: str, model: str) -> Path:
-    return data_dir / system / "eval" / f"{model}.zarr"
+def eval_path(data_dir: Path, entry: str) -> Path:
+    return data_dir / entry / "eval.zarr"
 
 
-def metrics_path(data_dir: Path, system: str, model: str) -> Path:
-    return data_dir / system / "metrics" / f"{model}.json"
+def metrics_path(data_dir: Path, entry: str) -> Path:
+    return data_dir / entry / "metrics.json"
 
 
-def plots_path(data_dir: Path, system: str, model: str) -> Path:
-    return data_dir / system / "plots" / f"{model}.csv"
+def plots_path(data_dir: Path, entry: str, model: str) -> Path:
+    """Per-step error curves of one model (``evaluate``)."""
+    return data_dir / entry / "curves" / f"{model}.csv"
 
 
-def history_path(data_dir: Path, system: str, model: str) -> Path:
-    return data_dir / system / "plots" / f"{model}_train.csv"
+def history_path(data_dir: Path, entry: str, model: str) -> Path:
+    return data_dir / entry / "plots" / f"{model}_train.csv"
+
+
+def timing_path(data_dir: Path, entry: str, stage: str) -> Path:
+    return data_dir / entry / "timing" / f"{stage}.json"
+
+
+def write_timing(path: Path, facts: dict[str, Any]) -> None:
+    """Wall times and host facts, beside (not inside) the cached artefacts."""
+    facts = {**facts, "host": platform.node(), "machine": platform.machine()}
+    write_file_atomic(path, json.dumps(facts, indent=2, sort_keys=True, default=float) + "\n")
 
 
 # --- trajectories -------------------------------------------------------------------
@@ -79,8 +95,18 @@ class Split:
             t=self.t[::stride],
             x=self.x[:, ::stride],
             per_sample={k: v[:, ::stride] for k, v in self.per_sample.items()},
-            per_trajectory=dict(self.per_trajectory),
+            per_trajectory={
+                k: (np.where(v >= 0, v // stride, v) if k in INDEX_KEYS else v)
+                for k, v in self.per_trajectory.items()
+            },
         )
+
+    def length(self) -> np.ndarray:
+        """Samples of each trajectory inside its task window, (n_traj,) int64."""
+        end = self.per_trajectory.get("task_end")
+        if end is None:
+            return np.full(self.x.shape[0], self.x.shape[1], dtype=np.int64)
+        return np.minimum(np.asarray(end, dtype=np.int64) + 1, self.x.shape[1])
 
 
 @dataclass(frozen=True)
@@ -97,14 +123,15 @@ class TrajectorySet:
 
 def build_system(data: TrajectorySet) -> System:
     """The system that made ``data``, rebuilt from the params stored with it."""
-    system = str(data.attrs["system"])
-    cls = get_system(system)
+    module = str(data.attrs["system"])
+    entry = str(data.attrs.get("entry", module))
+    cls = get_system(module)
     try:
         return cls(cls.Config.model_validate(data.attrs["params"]))
     except ValidationError as exc:
         raise ArtefactError(
             f"{data.path}: its stored params no longer validate ({exc.error_count()} errors); "
-            f"rerun `koop simulate --system {system}`"
+            f"rerun `koop simulate --system {entry}`"
         ) from None
 
 
@@ -124,11 +151,12 @@ def write_trajectories(path: Path, train: Split, val: Split, attrs: dict[str, An
     write_group(path, "trajectories", {"train": _split_tree(train), "val": _split_tree(val)}, attrs)
 
 
-def read_trajectories(path: Path, system: str) -> TrajectorySet:
-    made_by = f"`koop simulate --system {system}`"
+def read_trajectories(path: Path, entry: str) -> TrajectorySet:
+    made_by = f"`koop simulate --system {entry}`"
     art = open_group(path, "trajectories", made_by)
-    if art.attr("system", str) != system:
-        raise art.corrupt(f"holds system {art.attr('system')!r}, not {system!r}")
+    if art.attr("entry", str) != entry:
+        raise art.corrupt(f"holds study entry {art.attr('entry')!r}, not {entry!r}")
+    art.attr("system", str)
     n_state = len(art.attr("state_names", list))
     art.attr("state_units", list)
     art.attr("dt", (int, float))
@@ -151,142 +179,122 @@ def read_trajectories(path: Path, system: str) -> TrajectorySet:
     return TrajectorySet(path, splits["train"], splits["val"], art.attrs)
 
 
-# --- RBF centres --------------------------------------------------------------------
+# --- members: RBF sets and fitted models, one per replicate --------------------------
+
+
+def _member_tree(items: list[Any]) -> dict[str, Any]:
+    return {f"member{i}": item.to_arrays() for i, item in enumerate(items)}
+
+
+def write_rbf(path: Path, members: list[RbfLift], attrs: dict[str, Any]) -> None:
+    """An RBF set: one fitted :class:`RbfLift` per replicate."""
+    described = {"members": [m.describe() for m in members]}
+    write_group(path, "rbf", _member_tree(members), {**attrs, **described})
 
 
 @dataclass(frozen=True)
-class RbfSets:
+class RbfSet:
     path: Path
-    sets: dict[str, RbfFeatures]
+    members: list[RbfLift]
     attrs: dict[str, Any]
 
     @property
     def fingerprint(self) -> str:
         return str(self.attrs["fingerprint"])
 
-    def get(self, name: str) -> RbfFeatures:
-        if name not in self.sets:
-            raise ArtefactError(
-                f"{self.path}: has no centre set {name!r} (has {sorted(self.sets)}); "
-                "rerun `koop cluster-rbf`"
-            )
-        return self.sets[name]
+
+def _members(art: Artefact) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    described = art.attr("members", list)
+    if not described:
+        raise art.corrupt("holds no members")
+    out = []
+    for i, attrs in enumerate(described):
+        if not isinstance(attrs, dict):
+            raise art.corrupt(f"member {i} has no description")
+        out.append((art.tree(f"member{i}"), attrs))
+    return out
 
 
-def write_rbf(path: Path, sets: dict[str, RbfFeatures], attrs: dict[str, Any]) -> None:
-    main = sets[MAIN_RBF_SET]
-    tree: dict[str, Any] = {
-        "centers": main.centers,
-        "scale_mean": main.scaling.mean,
-        "scale_std": main.scaling.std,
-    }
-    set_attrs: dict[str, Any] = {"eps": float(main.eps), "sets": sorted(sets)}
-    for name, feats in sets.items():
-        if name != MAIN_RBF_SET:
-            tree[f"centers_{name}"] = feats.centers
-            set_attrs[f"eps_{name}"] = float(feats.eps)
-    write_group(path, "rbf", tree, {**attrs, **set_attrs})
-
-
-def read_rbf(path: Path, system: str) -> RbfSets:
-    art = open_group(path, "rbf", f"`koop cluster-rbf --system {system}`")
+def read_rbf(path: Path, entry: str, model: str) -> RbfSet:
+    art = open_group(path, "rbf", f"`koop cluster-rbf --system {entry} --model {model}`")
     art.attr("fingerprint", str)
     art.attr("inputs", dict)
-    if art.attr("system", str) != system:
-        raise art.corrupt(f"holds system {art.attr('system')!r}, not {system!r}")
-    mean = art.array("scale_mean", ndim=1, dtype_kind="f")
-    std = art.array("scale_std", ndim=1, dtype_kind="f")
-    scaling = StateScaling(mean=mean, std=std)
-    if std.shape != mean.shape or np.any(std <= 0):
-        raise art.corrupt("scale_std must match scale_mean and be positive")
-    sets = {}
-    for name in art.attr("sets", list):
-        key = "centers" if name == MAIN_RBF_SET else f"centers_{name}"
-        eps_key = "eps" if name == MAIN_RBF_SET else f"eps_{name}"
-        centers = art.array(key, ndim=2, dtype_kind="f")
-        if centers.shape[1] != mean.shape[0]:
-            raise art.corrupt(f"{key} has shape {centers.shape}, scaling has {mean.shape[0]}")
-        eps = float(art.attr(eps_key, (int, float)))
-        if not eps > 0:
-            raise art.corrupt(f"attribute {eps_key!r} must be positive, got {eps}")
-        sets[name] = RbfFeatures(centers=centers, scaling=scaling, eps=eps)
-    return RbfSets(path, sets, art.attrs)
+    for key, want in (("entry", entry), ("model", model)):
+        if art.attr(key, str) != want:
+            raise art.corrupt(f"holds {key} {art.attr(key)!r}, not {want!r}")
+    members = []
+    for arrays, attrs in _members(art):
+        try:
+            lift = lift_from_arrays(arrays, attrs)
+        except (KeyError, ValueError, TypeError) as exc:
+            raise art.corrupt(f"cannot be rebuilt as RBFs ({exc})") from None
+        if not isinstance(lift, RbfLift):
+            raise art.corrupt(f"holds a {attrs.get('kind')!r} lift, not RBFs")
+        members.append(lift)
+    return RbfSet(path, members, art.attrs)
 
 
-# --- fitted models ------------------------------------------------------------------
-
-
-def write_model(path: Path, model: KoopmanModel, attrs: dict[str, Any]) -> None:
-    write_group(path, "model", model.to_arrays(), {**attrs, "model_attrs": model.attrs()})
+def write_model(path: Path, members: list[FittedModel], attrs: dict[str, Any]) -> None:
+    described = {"members": [{"kind": m.kind, **m.attrs()} for m in members]}
+    write_group(path, "model", _member_tree(members), {**attrs, **described})
 
 
 @dataclass(frozen=True)
 class LoadedModel:
     path: Path
-    model: KoopmanModel
+    members: list[FittedModel]
     attrs: dict[str, Any]
 
 
-def read_model(path: Path, system: str, name: str, spec: ModelSpec) -> LoadedModel:
-    art = _open_model(path, system, name)
+def read_model(path: Path, entry: str, name: str) -> LoadedModel:
+    art = open_group(path, "model", f"`koop train --system {entry} --model {name}`")
+    for key, want in (("entry", entry), ("model", name)):
+        if art.attr(key, str) != want:
+            raise art.corrupt(f"holds {key} {art.attr(key)!r}, not {want!r}")
     for key, kind in (("inputs", dict), ("stride", int), ("dt_model", (int, float)),
-                      ("fit_seconds", (int, float)), ("fingerprint", str), ("model_attrs", dict)):
+                      ("fingerprint", str)):
         art.attr(key, kind)
     if "trajectories" not in art.attrs["inputs"]:
         raise art.corrupt("attribute 'inputs' does not name its trajectories")
-    arrays = {key: art.array(key) for key in art.group.array_keys()}
-    for key in ("K", "C"):
-        if key not in arrays or arrays[key].ndim != 2:
-            raise art.corrupt(f"has no 2-D array {key!r}")
-    try:
-        model = spec.fitted.from_arrays(arrays, art.attr("model_attrs"))
-    except (KeyError, ValueError, TypeError) as exc:
-        raise art.corrupt(f"cannot be rebuilt as a {name!r} model ({exc})") from None
-    return LoadedModel(path, model, art.attrs)
+    members = []
+    for arrays, attrs in _members(art):
+        cls = FITTED.get(str(attrs.get("kind")))
+        if cls is None:
+            raise art.corrupt(f"holds an unknown model kind {attrs.get('kind')!r}")
+        try:
+            members.append(cls.from_arrays(arrays, attrs))
+        except (KeyError, ValueError, TypeError) as exc:
+            raise art.corrupt(f"cannot be rebuilt as a {name!r} model ({exc})") from None
+    return LoadedModel(path, members, art.attrs)
 
 
-def _open_model(path: Path, system: str, name: str) -> Artefact:
-    art = open_group(path, "model", f"`koop train --system {system} --model {name}`")
-    for key, want in (("system", system), ("model", name)):
-        if art.attr(key, str) != want:
-            raise art.corrupt(f"holds {key} {art.attr(key)!r}, not {want!r}")
-    return art
+# --- evaluation ----------------------------------------------------------------------
 
 
-# --- evaluation rollouts --------------------------------------------------------------
-
-
-def write_eval(
-    path: Path, predicted: np.ndarray, t: np.ndarray, eigenvalues: np.ndarray, attrs: dict[str, Any]
-) -> None:
-    tree = {
-        "x_pred": predicted,
-        "t": t,
-        "eig_real": eigenvalues.real.copy(),
-        "eig_imag": eigenvalues.imag.copy(),
-    }
+def write_eval(path: Path, tree: dict[str, Any], attrs: dict[str, Any]) -> None:
+    """Per model: ``x_pred`` (n_val, n_steps, n_state) of the first member, per-drop errors
+    ``err_<name>`` (n_members, n_val) and the eigenvalues of the first member's ``K``."""
     write_group(path, "eval", tree, attrs)
 
 
 @dataclass(frozen=True)
-class EvalRollouts:
+class EvalSet:
     path: Path
-    x_pred: np.ndarray
     t: np.ndarray
-    eigenvalues: np.ndarray
+    eval_end: np.ndarray
+    models: dict[str, dict[str, np.ndarray]]
     attrs: dict[str, Any]
 
 
-def read_eval(path: Path, system: str, model: str) -> EvalRollouts:
-    art = open_group(path, "eval", f"`koop evaluate --system {system} --model {model}`")
+def read_eval(path: Path, entry: str) -> EvalSet:
+    art = open_group(path, "eval", f"`koop evaluate --system {entry}`")
     art.attr("inputs", dict)
-    art.attr("stride", int)
-    x_pred = art.array("x_pred", ndim=3, dtype_kind="f")
+    if art.attr("entry", str) != entry:
+        raise art.corrupt(f"holds study entry {art.attr('entry')!r}, not {entry!r}")
+    models = {name: art.tree(name) for name in art.attr("models", list)}
     t = art.array("t", ndim=1, dtype_kind="f")
-    if x_pred.shape[1] != t.shape[0]:
-        raise art.corrupt(f"x_pred has {x_pred.shape[1]} steps, t has {t.shape[0]}")
-    eig = art.array("eig_real", ndim=1) + 1j * art.array("eig_imag", ndim=1)
-    return EvalRollouts(path, x_pred, t, eig, art.attrs)
+    end = art.array("eval_end", ndim=1, dtype_kind="iu")
+    return EvalSet(path, t, end, models, art.attrs)
 
 
 def require_fresh(reader: str, upstream_name: str, recorded: Any, current: str) -> None:

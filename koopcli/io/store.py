@@ -119,18 +119,6 @@ def write_file_atomic(path: str | Path, text: str) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Binary twin of ``write_file_atomic``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 class Artefact:
     """A zarr group read back with checks; arrays load eagerly on ``array``."""
 
@@ -161,6 +149,19 @@ class Artefact:
         if dtype_kind is not None and value.dtype.kind not in dtype_kind:
             raise self.corrupt(f"array {name!r} has dtype {value.dtype}")
         return value
+
+    def tree(self, prefix: str) -> dict[str, Any]:
+        """Every array under subgroup ``prefix``, loaded into nested dicts."""
+        try:
+            node = self.group[prefix]
+        except KeyError:
+            raise self.corrupt(f"has no group {prefix!r}") from None
+        if not isinstance(node, zarr.Group):
+            raise self.corrupt(f"{prefix!r} is not a group")
+        out: dict[str, Any] = {name: self.array(f"{prefix}/{name}") for name in node.array_keys()}
+        for name in node.group_keys():
+            out[name] = self.tree(f"{prefix}/{name}")
+        return out
 
     def attr(self, name: str, kind: type | tuple[type, ...] | None = None) -> Any:
         """Attribute ``name``, checked to exist and (if given) to be of type ``kind``."""

@@ -1,47 +1,71 @@
-"""Koopman model families, looked up by name in ``MODELS``.
+"""Model families, looked up by name in ``MODELS``.
 
-Each entry says which estimator fits it, which fitted class reads it back, and which
-centre set from ``cluster-rbf`` (if any) it lifts with.
+Each entry names its estimator, its role in the study (a Koopman model, or a yardstick
+that tells the reader what "good" means), whether it lifts with an RBF set fitted by
+``cluster-rbf`` (``data/<system>/rbf/<model>.zarr``, params ``cluster_rbf.<system>.<model>``)
+and whether it trains with torch. A new family is one module and one line here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
-from koopcli.models.base import Estimator, FitContext, FitResult, KoopmanModel, ModelConfig
-from koopcli.models.combined import Combined, CombinedModel
-from koopcli.models.dkn import Dkn, DknModel
-from koopcli.models.edmd import EdmdRbf, EdmdRbfModel
+from koopcli.models.base import (
+    Estimator,
+    FitContext,
+    FitResult,
+    FittedModel,
+    LinearKoopman,
+    ModelConfig,
+    TrainingSet,
+)
+from koopcli.models.combined import Combined
+from koopcli.models.dkn import Dkn
+from koopcli.models.edmd import Dmd, EdmdRbf, Freeze
+from koopcli.models.knn import Knn, NearestTrajectories
+from koopcli.models.poly import Poly
 
-RbfSet = str
-"""``"kmeans"`` (the EDMD set), ``"combined"`` (the smaller combined-model set), ``"uniform"``."""
+Role = Literal["koopman", "yardstick"]
 
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """How to fit and read one model family."""
+    """How to fit one model family and how the report presents it."""
 
     estimator: type[Estimator]
-    fitted: type[KoopmanModel]
-    rbf_set: RbfSet | None
     description: str
-    uses_torch: bool = False
+    role: Role = "koopman"
+    uses_rbf: bool = False
+    """Lifts with its own RBF set from cluster-rbf (list it under ``rbf_models``)."""
+    deep: bool = False
+    """Trains with torch: its params carry ``device``; imported lazily."""
+    colour: str = "tab:green"
 
 
 MODELS: dict[str, ModelSpec] = {
-    "rbf": ModelSpec(EdmdRbf, EdmdRbfModel, "kmeans", "EDMD on k-means-placed Gaussian RBFs"),
-    "rbf_uniform": ModelSpec(
-        EdmdRbf, EdmdRbfModel, "uniform", "EDMD on RBFs drawn uniformly in the data box"
-    ),
-    "dkn": ModelSpec(Dkn, DknModel, None, "Deep Koopman Network, eq. (4)", uses_torch=True),
-    "combined": ModelSpec(
-        Combined,
-        CombinedModel,
-        "combined",
-        "DKN with the fixed k-means RBFs in the lift, eq. (4) with gamma_RBF",
-        uses_torch=True,
-    ),
+    "rbf": ModelSpec(EdmdRbf, "EDMD on k-means-placed Gaussian RBFs", uses_rbf=True,
+                     colour="tab:blue"),
+    "rbf_large": ModelSpec(EdmdRbf, "EDMD-RBF at the best size found by the sweep",
+                           uses_rbf=True, colour="tab:cyan"),
+    "rbf_uniform": ModelSpec(EdmdRbf, "EDMD on RBFs drawn uniformly in the data box "
+                             "(placement baseline)", uses_rbf=True, colour="tab:gray"),
+    "poly": ModelSpec(Poly, "EDMD on monomials of the standardised state", colour="tab:olive"),
+    "dkn": ModelSpec(Dkn, "Deep Koopman Network, eq. (4)", deep=True, colour="tab:orange"),
+    "combined": ModelSpec(Combined, "DKN with the fixed RBFs in the lift, eq. (4) with "
+                          "gamma_RBF", uses_rbf=True, deep=True, colour="tab:red"),
+    "dmd": ModelSpec(Dmd, "DMD with a constant: linear on [x, 1]", role="yardstick",
+                     colour="tab:purple"),
+    "knn": ModelSpec(Knn, "mean of the k nearest training trajectories by initial state",
+                     role="yardstick", colour="tab:brown"),
+    "freeze": ModelSpec(Freeze, "the initial state held: x_t = x_0", role="yardstick",
+                        colour="black"),
 }
+
+FITTED: dict[str, type[FittedModel]] = {
+    cls.kind: cls for cls in (LinearKoopman, NearestTrajectories)
+}
+"""Fitted-model types by the ``kind`` stored with their arrays."""
 
 
 def get_model(name: str) -> ModelSpec:
@@ -53,12 +77,15 @@ def get_model(name: str) -> ModelSpec:
 
 
 __all__ = [
+    "FITTED",
     "MODELS",
     "Estimator",
     "FitContext",
     "FitResult",
-    "KoopmanModel",
+    "FittedModel",
+    "LinearKoopman",
     "ModelConfig",
     "ModelSpec",
+    "TrainingSet",
     "get_model",
 ]

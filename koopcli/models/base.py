@@ -1,15 +1,17 @@
-"""The interface every Koopman model family implements.
+"""The interface every model family implements.
 
 An *estimator* holds hyperparameters (a pydantic ``Config``) and its ``fit`` returns a
-*fitted model*: arrays only (``K``, ``C`` and whatever lifts a state), which is what the
-``io`` layer writes and ``evaluate`` reads back. Rollouts are linear in the lifted space:
-``z_0 = lift(x_0)``, ``z_{t+1} = K z_t``, ``y_t = C z_t``, with no re-lifting.
+*fitted model*: arrays only, which is what the ``io`` layer writes and ``evaluate`` reads
+back. Koopman models are one type, :class:`LinearKoopman` ``(K, C, lift)``: rollouts are
+linear in the lifted space, ``z_0 = lift(x_0)``, ``z_{t+1} = K z_t``, ``y_t = C z_t``, with
+no re-lifting. Yardsticks that are not linear models (nearest neighbours) implement the
+same :class:`FittedModel` interface.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -17,7 +19,8 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-from koopcli.observables.rbf import RbfFeatures
+from koopcli.observables import Lift, Tree, lift_from_arrays
+from koopcli.observables.rbf import RbfLift
 
 Progress = Callable[[int, int, dict[str, float]], None]
 """Called as ``progress(done, total, info)`` during long fits (epochs, say)."""
@@ -35,15 +38,81 @@ class ModelConfig(BaseModel):
 
 
 @dataclass(frozen=True)
+class TrainingSet:
+    """Training trajectories on the model's time step and the part of each in the task.
+
+    ``x`` (n_traj, n_steps, n_state) in state units; ``length`` (n_traj,) the number of
+    leading samples of each trajectory inside the study's task window (at least 1).
+    ``focus`` (n_traj, n_steps) bool, optional: samples where the dynamics switch (contact).
+    """
+
+    x: np.ndarray
+    length: np.ndarray
+    focus: np.ndarray | None = None
+
+    @classmethod
+    def full(cls, x: np.ndarray) -> TrainingSet:
+        x = np.asarray(x, dtype=np.float64)
+        return cls(x, np.full(x.shape[0], x.shape[1], dtype=np.int64))
+
+    @property
+    def n_state(self) -> int:
+        return int(self.x.shape[-1])
+
+    def sample_mask(self) -> np.ndarray:
+        """(n_traj, n_steps) bool: samples inside the task window."""
+        return np.arange(self.x.shape[1])[None, :] < self.length[:, None]
+
+    def samples(self) -> np.ndarray:
+        """Every state inside the task windows, (n_samples, n_state)."""
+        return self.x[self.sample_mask()]
+
+    def focus_samples(self) -> np.ndarray | None:
+        if self.focus is None:
+            return None
+        return self.focus[self.sample_mask()]
+
+    def n_pairs(self) -> int:
+        return int(np.maximum(self.length - 1, 0).sum())
+
+    def trajectory_chunks(self, max_pairs: int = 200_000) -> Iterator[list[int]]:
+        """Indices of trajectories with at least one pair, in chunks of about ``max_pairs``
+        pairs (a chunk closes once it reaches it)."""
+        rows: list[int] = []
+        count = 0
+        for i, n in enumerate(self.length):
+            if n < 2:
+                continue
+            rows.append(i)
+            count += int(n) - 1
+            if count >= max_pairs:
+                yield rows
+                rows, count = [], 0
+        if rows:
+            yield rows
+
+    def pair_chunks(self, max_pairs: int = 200_000) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """Consecutive pairs ``(x_t, x_{t+1})`` inside the task windows, in chunks of whole
+        trajectories of about ``max_pairs`` pairs."""
+        for rows in self.trajectory_chunks(max_pairs):
+            yield self._pairs(rows)
+
+    def _pairs(self, rows: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        now = [self.x[i, : self.length[i] - 1] for i in rows]
+        nxt = [self.x[i, 1 : self.length[i]] for i in rows]
+        return np.concatenate(now), np.concatenate(nxt)
+
+
+@dataclass(frozen=True)
 class FitContext:
     """What a fit may use besides the training data.
 
-    ``rbf`` holds the fixed k-means RBFs from ``cluster-rbf``; ``workdir`` is a folder
-    for checkpoints that survives an interrupted run; ``device`` is ``cpu`` or ``cuda``.
+    ``rbf`` is the model's fixed RBF set (one replicate) from ``cluster-rbf``; ``workdir`` a
+    folder for checkpoints that survives an interrupted run; ``device`` ``cpu`` or ``cuda``.
     """
 
     seed: int
-    rbf: RbfFeatures | None = None
+    rbf: RbfLift | None = None
     progress: Progress | None = None
     workdir: Path | None = None
     device: str = "cpu"
@@ -52,53 +121,79 @@ class FitContext:
     """Where the model's params live (``train.block.dkn``), for error messages."""
 
 
-class KoopmanModel(ABC):
-    """A fitted lifted linear model: ``K`` (n_lift, n_lift), ``C`` (n_state, n_lift)."""
+class FittedModel(ABC):
+    """A fitted predictor of state trajectories from an initial state."""
 
-    family: ClassVar[str]
+    kind: ClassVar[str]
+    """Registry key in ``FITTED``, stored with the arrays."""
 
-    def __init__(self, K: np.ndarray, C: np.ndarray) -> None:
+    @property
+    @abstractmethod
+    def n_state(self) -> int: ...
+
+    @property
+    def n_lift(self) -> int | None:
+        """Lifted dimension of a linear model; ``None`` for other predictors."""
+        return None
+
+    @abstractmethod
+    def rollout(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
+        """Predicted states from ``x0`` (n_traj, n_state): (n_traj, n_steps + 1, n_state)."""
+
+    @abstractmethod
+    def to_arrays(self) -> Tree: ...
+
+    @abstractmethod
+    def attrs(self) -> dict[str, Any]: ...
+
+    @classmethod
+    @abstractmethod
+    def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> FittedModel: ...
+
+    def spectrum(self) -> np.ndarray | None:
+        """Eigenvalues of ``K`` for a linear model, else ``None``."""
+        return None
+
+    def parameter_count(self) -> int:
+        """Number of stored numbers, a model-size measure."""
+
+        def count(tree: Any) -> int:
+            if isinstance(tree, dict):
+                return sum(count(v) for v in tree.values())
+            return int(np.asarray(tree).size)
+
+        return count(self.to_arrays())
+
+
+class LinearKoopman(FittedModel):
+    """``z_{t+1} = K z_t``, ``x_t = C z_t``, ``z_0 = lift(x_0)``: every Koopman model here."""
+
+    kind: ClassVar[str] = "linear"
+
+    def __init__(self, K: np.ndarray, C: np.ndarray, lift: Lift) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.C = np.asarray(C, dtype=np.float64)
         if self.K.ndim != 2 or self.K.shape[0] != self.K.shape[1]:
             raise ValueError(f"K must be square, got shape {self.K.shape}")
         if self.C.ndim != 2 or self.C.shape[1] != self.K.shape[0]:
             raise ValueError(f"C shape {self.C.shape} does not match K shape {self.K.shape}")
-
-    @property
-    def n_lift(self) -> int:
-        return int(self.K.shape[0])
+        if lift.n_out != self.K.shape[0] or lift.n_in != self.C.shape[0]:
+            raise ValueError(
+                f"the lift maps {lift.n_in} states to {lift.n_out} observables but K is "
+                f"{self.K.shape} and C {self.C.shape}"
+            )
+        self.lift = lift
 
     @property
     def n_state(self) -> int:
         return int(self.C.shape[0])
 
-    @abstractmethod
-    def lift(self, x: np.ndarray) -> np.ndarray:
-        """Lifted states of ``x`` (..., n_state), shape (..., n_lift)."""
-
-    @abstractmethod
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """Every array needed to rebuild the model (``K`` and ``C`` included)."""
-
-    @abstractmethod
-    def attrs(self) -> dict[str, Any]:
-        """JSON-plain description (architecture, scalars)."""
-
-    @classmethod
-    @abstractmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> KoopmanModel:
-        """Inverse of ``to_arrays``/``attrs``."""
-
-    def parameter_count(self) -> int:
-        """Number of stored floats, a model-size measure."""
-        return int(sum(a.size for a in self.to_arrays().values()))
+    @property
+    def n_lift(self) -> int:
+        return int(self.K.shape[0])
 
     def rollout_lifted(self, z0: np.ndarray, n_steps: int) -> np.ndarray:
-        """Propagate lifted states ``z0`` (n_traj, n_lift) for ``n_steps``.
-
-        Returns shape (n_traj, n_steps + 1, n_lift), the initial state first.
-        """
+        """Propagate lifted states ``z0`` (n_traj, n_lift): (n_traj, n_steps + 1, n_lift)."""
         z = np.empty((z0.shape[0], n_steps + 1, self.n_lift))
         z[:, 0] = z0
         Kt = self.K.T
@@ -108,33 +203,44 @@ class KoopmanModel(ABC):
         return z
 
     def rollout(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
-        """Predicted states from ``x0`` (n_traj, n_state): shape (n_traj, n_steps + 1, n_state)."""
-        z = self.rollout_lifted(self.lift(np.atleast_2d(x0)), n_steps)
-        return z @ self.C.T
+        z = self.rollout_lifted(self.lift.transform(np.atleast_2d(x0)), n_steps)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return z @ self.C.T
 
     def spectrum(self) -> np.ndarray:
-        """Eigenvalues of ``K`` (complex, shape (n_lift,))."""
         return np.linalg.eigvals(self.K)
+
+    def to_arrays(self) -> Tree:
+        return {"K": self.K, "C": self.C, "lift": self.lift.to_arrays()}
+
+    def attrs(self) -> dict[str, Any]:
+        return {"lift": self.lift.describe()}
+
+    @classmethod
+    def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> LinearKoopman:
+        lift = lift_from_arrays(arrays.get("lift", {}), attrs["lift"])
+        return cls(np.asarray(arrays["K"]), np.asarray(arrays["C"]), lift)
 
 
 @dataclass
 class FitResult:
-    """A fitted model and its training history (per-epoch columns, possibly empty)."""
+    """A fitted model, its training history (per-epoch columns, possibly empty) and facts."""
 
-    model: KoopmanModel
+    model: FittedModel
     history: dict[str, list[float]] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    timing: dict[str, float] = field(default_factory=dict)
+    """Wall times and host facts: never stored in the artefact (it must be byte-stable)."""
 
 
 class Estimator(ABC):
     """Hyperparameters in, fitted model out."""
 
     Config: ClassVar[type[ModelConfig]]
-    needs_rbf: ClassVar[bool] = False
 
     def __init__(self, config: ModelConfig) -> None:
         self.config = config
 
     @abstractmethod
-    def fit(self, trajectories: np.ndarray, context: FitContext) -> FitResult:
-        """Fit on training trajectories (n_traj, n_steps, n_state), already strided."""
+    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+        """Fit on training trajectories already on the model's time step."""

@@ -9,15 +9,19 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from koopcli.models.base import ModelConfig
-from koopcli.models.deep_net import Activation
+from koopcli.models.linear_fit import check_ridge
+from koopcli.observables.encoder import Activation
 
 
 class DeepKoopmanConfig(ModelConfig):
     """Encoder, eq. (4) loss weights, optimiser, budget and stability of a deep model."""
 
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "auto", description="torch device of the fit; auto = cuda if torch sees a GPU"
+    )
     n_observables: int = Field(200, gt=0, description="learned observables n_g (encoder outputs)")
     hidden_widths: tuple[int, ...] = Field(
         (128, 128),
@@ -76,7 +80,8 @@ class DeepKoopmanConfig(ModelConfig):
         "error 0.36 -> 0.05); False keeps the K learned by eq. (4)",
     )
     refit_ridge: float = Field(
-        1e-8, ge=0, description="Tikhonov weight of the refit, relative to mean diag(Z^T Z)"
+        1e-8, ge=0, description="Tikhonov weight of the refit, relative to the unit-scaled Gram "
+        "diagonal (0 or at least 1e-14)"
     )
     precision: Literal["float32", "float64"] = Field(
         "float32", description="training precision; the fitted model is always float64"
@@ -86,6 +91,11 @@ class DeepKoopmanConfig(ModelConfig):
         gt=1,
         description="a batch loss above this times the first batch loss counts as diverged",
     )
+
+    @field_validator("refit_ridge")
+    @classmethod
+    def _useful_ridge(cls, value: float) -> float:
+        return check_ridge(value)
 
     @model_validator(mode="after")
     def _check(self) -> DeepKoopmanConfig:

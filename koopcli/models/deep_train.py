@@ -3,7 +3,7 @@
 Imported lazily by ``Dkn.fit`` / ``Combined.fit`` only, so loading or evaluating a
 fitted model never imports torch.
 
-Training runs in scaled coordinates ``z_s = [x / std, g((x - mean) / std), RBF(x)]``
+Training runs in scaled coordinates ``z_s = [x / std, 1, g((x - mean) / std), RBF(x)]``
 (``mean``/``std`` from the training split); ``deep_net.scaled_to_state_units`` maps the
 learned ``K`` back to state units at export.
 """
@@ -24,18 +24,18 @@ import torch
 from torch import nn
 
 from koopcli.errors import ParamsError, TrainingDivergedError
-from koopcli.models.base import FitContext, FitResult, state_output_map
+from koopcli.models.base import FitContext, FitResult, LinearKoopman, TrainingSet, state_output_map
 from koopcli.models.deep_config import DeepKoopmanConfig
-from koopcli.models.deep_net import (
-    DeepKoopmanModel,
-    NumpyEncoder,
+from koopcli.models.linear_fit import accumulate_gram, solve_koopman
+from koopcli.models.spectral import (
     clip_spectral_radius,
     scaled_to_state_units,
     spectral_radius,
     state_units_to_scaled,
 )
-from koopcli.models.edmd import fit_linear_map
-from koopcli.observables.rbf import RbfFeatures, StateScaling
+from koopcli.observables import Concat, state_lift
+from koopcli.observables.encoder import EncoderLift
+from koopcli.observables.rbf import RbfLift, StateScaling
 
 TORCH_ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,
@@ -59,8 +59,6 @@ HISTORY_COLUMNS = (
     "lr",
     "spectral_radius",
     "spectral_radius_unclipped",
-    "epoch_seconds",
-    "windows_per_second",
 )
 
 
@@ -79,7 +77,7 @@ class DeepKoopmanNet(nn.Module):
         hidden_widths: tuple[int, ...],
         activation: str,
         scaling: StateScaling,
-        rbf: RbfFeatures | None = None,
+        rbf: RbfLift | None = None,
     ) -> None:
         super().__init__()
         widths = (n_state, *hidden_widths)
@@ -91,7 +89,8 @@ class DeepKoopmanNet(nn.Module):
         self.n_state = n_state
         self.n_observables = n_observables
         self.n_rbf = rbf.n_rbf if rbf is not None else 0
-        self.n_lift = n_state + n_observables + self.n_rbf
+        # the state, the constant 1, the learned observables, the fixed RBFs
+        self.n_lift = n_state + 1 + n_observables + self.n_rbf
         self.K = nn.Linear(self.n_lift, self.n_lift, bias=False)
         with torch.no_grad():
             # K = I: the rollout starts as "nothing moves", a bounded, well-scaled start.
@@ -119,15 +118,15 @@ class DeepKoopmanNet(nn.Module):
         return torch.exp(-torch.clamp(d2, min=0.0) / self.rbf_eps)
 
     def lift_scaled(self, x: torch.Tensor, rbf: torch.Tensor | None = None) -> torch.Tensor:
-        """``z_s = [x/std, g, RBF]``; ``rbf`` given (precomputed) or evaluated here."""
-        parts = [x / self.std, self.encode(x)]
+        """``z_s = [x/std, 1, g, RBF]``; ``rbf`` given (precomputed) or evaluated here."""
+        parts = [x / self.std, torch.ones_like(x[..., :1]), self.encode(x)]
         if self.n_rbf:
             parts.append(self.rbf_values(x) if rbf is None else rbf)
         return torch.cat(parts, dim=-1)
 
     def lift(self, x: torch.Tensor) -> torch.Tensor:
-        """Lift in state units ``[x, g, RBF]``, the twin of ``DeepKoopmanModel.lift``."""
-        parts = [x, self.encode(x)]
+        """Lift in state units ``[x, 1, g, RBF]``, the twin of the exported numpy lift."""
+        parts = [x, torch.ones_like(x[..., :1]), self.encode(x)]
         if self.n_rbf:
             parts.append(self.rbf_values(x))
         return torch.cat(parts, dim=-1)
@@ -153,15 +152,16 @@ def multistep_loss(
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Eq. (4) on windows ``x`` (B, k+1, n_state) of raw states (``rbf``: (B, k+1, n_rbf)).
 
-    ``zhat_t = K^t z_0`` with ``z_0 = [x_0/std, g(x_0), RBF(x_0)]``; the targets at
-    ``t >= 1`` are ``x_t/std``, ``g(x_t)`` with the current encoder (gradients flow
+    ``zhat_t = K^t z_0`` with ``z_0 = [x_0/std, 1, g(x_0), RBF(x_0)]``; the targets at
+    ``t >= 1`` are ``x_t/std``, ``1``, ``g(x_t)`` with the current encoder (gradients flow
     through it) and the fixed ``RBF(x_t)``. Returns the total and the unweighted
-    decayed sums ``sum_t gamma_d^(t-1) MSE_t`` of each block (``y``, ``g``, ``rbf``).
+    decayed sums ``sum_t gamma_d^(t-1) MSE_t`` of each block (``y``; ``g``, which holds
+    the constant with the learned observables; ``rbf``).
     ``persistence=True`` scores ``zhat_t = z_0`` instead (the problem's natural scale).
     """
-    n, ng = net.n_state, net.n_observables
+    n, ng = net.n_state, net.n_observables + 1
     s = x / net.std
-    g = net.encode(x)
+    g = torch.cat([torch.ones_like(x[..., :1]), net.encode(x)], dim=-1)
     parts = [s, g] if rbf is None else [s, g, rbf]
     target = torch.cat(parts, dim=-1)  # (B, k+1, n_lift)
     z = target[:, 0]
@@ -193,17 +193,23 @@ def _persistence_loss(
 
 
 class WindowSampler:
-    """All windows of ``k+1`` consecutive samples of (n_traj, n_steps, ...) data."""
+    """All windows of ``k+1`` consecutive samples inside each trajectory's task window.
 
-    def __init__(self, n_traj: int, n_steps: int, k: int) -> None:
-        self.n_start = n_steps - k
-        self.n_traj = n_traj
+    ``lengths`` (n_traj,) are the samples of each trajectory in the window; a trajectory
+    shorter than ``k+1`` contributes no window.
+    """
+
+    def __init__(self, lengths: np.ndarray, k: int) -> None:
+        starts = np.maximum(np.asarray(lengths, dtype=np.int64) - k, 0)
         self.k = k
         self.offsets = torch.arange(k + 1)
+        # flat window id -> (trajectory, start) through the cumulative start counts
+        self._cum = torch.as_tensor(np.concatenate([[0], np.cumsum(starts)]), dtype=torch.long)
+        self._traj = torch.as_tensor(np.repeat(np.arange(starts.size), starts), dtype=torch.long)
 
     @property
     def n_windows(self) -> int:
-        return self.n_traj * self.n_start
+        return int(self._cum[-1])
 
     def draw(self, n: int, gen: torch.Generator) -> torch.Tensor:
         """``n`` flat window ids drawn uniformly with replacement."""
@@ -217,10 +223,10 @@ class WindowSampler:
 
     def gather(self, data: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
         """Windows (len(ids), k+1, ...) of ``data`` (n_traj, n_steps, ...)."""
-        ids = ids.to(data.device)
-        traj = ids // self.n_start
-        start = ids % self.n_start
-        return data[traj[:, None], start[:, None] + self.offsets.to(data.device)]
+        traj = self._traj[ids]
+        start = ids - self._cum[traj]
+        dev = data.device
+        return data[traj.to(dev)[:, None], (start[:, None] + self.offsets).to(dev)]
 
 
 @dataclass
@@ -236,6 +242,7 @@ class _TrainState:
     ref_loss: float | None = None
     finished: bool = False
     train_seconds: float = 0.0
+    windows: int = 0
 
 
 @contextlib.contextmanager
@@ -305,17 +312,20 @@ def _load_checkpoint(path: Path, fingerprint: str, structure: dict[str, Any]) ->
     return payload
 
 
-def _rollout_nrmse(net: DeepKoopmanNet, x: torch.Tensor) -> float:
-    """RMSE of a full-length rollout of trajectories ``x`` (n, n_steps, n_state) from
-    their first states, in units of the training std (scaled coordinates)."""
+def _rollout_nrmse(net: DeepKoopmanNet, x: torch.Tensor, lengths: torch.Tensor) -> float:
+    """RMSE of rollouts of trajectories ``x`` (n, n_steps, n_state) from their first states
+    over their task windows (``lengths`` (n,)), in units of the training std."""
     n = net.n_state
     z = net.lift_scaled(x[:, 0])
     s = x / net.std
     err = torch.zeros((), dtype=x.dtype, device=x.device)
-    for t in range(1, x.shape[1]):
+    count = 0
+    for t in range(1, int(lengths.max())):
         z = net.K(z)
-        err = err + ((z[:, :n] - s[:, t]) ** 2).mean()
-    value = float(torch.sqrt(err / max(x.shape[1] - 1, 1)))
+        live = lengths > t
+        err = err + ((z[live, :n] - s[live, t]) ** 2).mean(dim=-1).sum()
+        count += int(live.sum())
+    value = float(torch.sqrt(err / max(count, 1)))
     return value if math.isfinite(value) else math.inf
 
 
@@ -351,9 +361,9 @@ class _Trainer:
         weights: LossWeights,
         family: str,
         seed: int,
-        x_train: np.ndarray,
-        x_val: np.ndarray,
-        rbf: RbfFeatures | None,
+        x_train: TrainingSet,
+        x_val: TrainingSet,
+        rbf: RbfLift | None,
         where: str,
     ) -> None:
         self.cfg, self.net, self.weights, self.family = cfg, net, weights, family
@@ -363,13 +373,16 @@ class _Trainer:
         self.gen = torch.Generator().manual_seed(seed)
         self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.sched = _make_scheduler(self.opt, cfg)
-        self.xt, self.xv = self._tensor(x_train), self._tensor(x_val)
+        self.xt, self.xv = self._tensor(x_train.x), self._tensor(x_val.x)
+        self.lv = torch.as_tensor(x_val.length, device=self.device)
         # The RBF targets are data: computed once in float64, never part of the graph.
-        self.rt = self._tensor(rbf.transform(x_train)) if rbf is not None else None
-        self.rv = self._tensor(rbf.transform(x_val)) if rbf is not None else None
-        self.train_windows = WindowSampler(len(x_train), x_train.shape[1], cfg.k)
-        self.val_windows = WindowSampler(len(x_val), x_val.shape[1], cfg.k)
-        self.val_ids = self.val_windows.spread(cfg.val_windows) if len(x_val) else None
+        self.rt = self._tensor(rbf.transform(x_train.x)) if rbf is not None else None
+        self.rv = self._tensor(rbf.transform(x_val.x)) if rbf is not None else None
+        self.train_windows = WindowSampler(x_train.length, cfg.k)
+        self.val_windows = WindowSampler(x_val.length, cfg.k)
+        self.val_ids = (
+            self.val_windows.spread(cfg.val_windows) if self.val_windows.n_windows else None
+        )
         self.state = _TrainState(history={c: [] for c in HISTORY_COLUMNS})
 
     def _tensor(self, a: np.ndarray) -> torch.Tensor:
@@ -454,7 +467,7 @@ class _Trainer:
                 loss, terms = multistep_loss(net, xb, rb, cfg.k, self.weights)
                 tot += float(loss) * len(chunk)
                 ly += float(terms["y"]) * len(chunk)
-            roll = _rollout_nrmse(net, self.xv)
+            roll = _rollout_nrmse(net, self.xv, self.lv)
         net.train()
         n = len(self.val_ids)
         return tot / n, ly / n, roll
@@ -504,50 +517,50 @@ class _Trainer:
             "lr": lr,
             "spectral_radius": rho,
             "spectral_radius_unclipped": rho_raw,
-            "epoch_seconds": seconds,
-            "windows_per_second": n_windows / seconds,
         }
+        self.state.windows += n_windows
         self.end_epoch(row)
         return row
 
 
 def fit_deep_koopman(
-    trajectories: np.ndarray,
+    data: TrainingSet,
     context: FitContext,
     config: DeepKoopmanConfig,
-    model_cls: type[DeepKoopmanModel],
+    family: str,
+    uses_rbf: bool,
     gamma_rbf: float = 0.0,
 ) -> FitResult:
-    """Train the encoder and ``K`` on eq. (4) and export a float64 ``model_cls``.
+    """Train the encoder and ``K`` on eq. (4) and export a float64 :class:`LinearKoopman`.
 
-    ``trajectories`` (n_traj, n_steps, n_state) are already strided (one model step
-    per sample). The RBF block is used when ``model_cls.uses_rbf`` (``context.rbf``).
-    With ``context.workdir`` set, every epoch is checkpointed there and a rerun with the
-    same ``context.fingerprint`` resumes from the last finished epoch.
+    ``data`` holds trajectories already strided (one model step per sample) and their task
+    windows; training windows lie inside them. The RBF block (``context.rbf``) is used when
+    ``uses_rbf``. With ``context.workdir`` set, every epoch is checkpointed there and a
+    rerun with the same ``context.fingerprint`` resumes from the last finished epoch.
     """
-    family = model_cls.family
     cfg = config
-    x_all = np.asarray(trajectories, dtype=np.float64)
+    x_all = np.asarray(data.x, dtype=np.float64)
     if x_all.ndim != 3:
         raise ValueError(f"trajectories must be (n_traj, n_steps, n_state), got {x_all.shape}")
     n_traj, n_steps, n_state = x_all.shape
     where = context.params_path or f"train.<system>.{family}"
-    if n_steps < cfg.k + 1:
+    if int(data.length.max()) < cfg.k + 1:
         raise ParamsError(
-            f"trajectories have {n_steps} model steps, fewer than k+1={cfg.k + 1}; "
-            f"lower {where}.k or the stride"
+            f"the task windows hold at most {int(data.length.max())} model steps, fewer than "
+            f"k+1={cfg.k + 1}; lower {where}.k or the stride"
         )
-    rbf = context.rbf if model_cls.uses_rbf else None
-    if model_cls.uses_rbf and rbf is None:
-        raise ValueError(f"the {family} model needs the RBF centres from cluster-rbf")
+    rbf = context.rbf if uses_rbf else None
+    if uses_rbf and rbf is None:
+        raise ValueError(f"the {family} model needs its RBF set from cluster-rbf")
     if cfg.val_fraction > 0 and n_traj < 2:
         raise ParamsError(
             f"val_fraction={cfg.val_fraction} needs at least 2 training trajectories; "
             f"got {n_traj} (set {where}.val_fraction=0)"
         )
     train_idx, val_idx = _split(n_traj, cfg.val_fraction, context.seed)
-    x_train, x_val = x_all[train_idx], x_all[val_idx]
-    scaling = StateScaling.fit(x_train.reshape(-1, n_state))
+    part = lambda idx: TrainingSet(x_all[idx], data.length[idx])  # noqa: E731
+    train, val = part(train_idx), part(val_idx)
+    scaling = StateScaling.fit(train.samples())
     dtype = torch.float32 if cfg.precision == "float32" else torch.float64
     structure = {
         "family": family,
@@ -568,7 +581,7 @@ def fit_deep_koopman(
             )
         net = net.to(device=torch.device(context.device), dtype=dtype)
         weights = LossWeights(cfg.gamma_y, cfg.gamma_g, gamma_rbf, cfg.gamma_d)
-        trainer = _Trainer(cfg, net, weights, family, context.seed, x_train, x_val, rbf, where)
+        trainer = _Trainer(cfg, net, weights, family, context.seed, train, val, rbf, where)
         payload = _load_checkpoint(ckpt, context.fingerprint, structure) if ckpt else None
         if payload is not None:
             trainer.restore(payload)
@@ -584,12 +597,14 @@ def fit_deep_koopman(
         state = trainer.state
         if state.best_state is not None:
             net.load_state_dict(state.best_state)
-        model, export_info = _export(net, x_train, scaling, rbf, cfg, model_cls)
+        model, export_info = _export(net, train, scaling, rbf, cfg)
     if len(val_idx):
-        # the exported float64 model's full-length rollout on the held-out trajectories
-        pred = model.rollout(x_val[:, 0], n_steps - 1)
+        # the exported float64 model's rollout on the held-out trajectories' windows
+        pred = model.rollout(val.x[:, 0], n_steps - 1)
+        mask = val.sample_mask()[..., None]
         with np.errstate(over="ignore", invalid="ignore"):
-            err = np.sqrt(np.mean(((pred - x_val) / scaling.std) ** 2))
+            sq = np.where(mask, ((pred - val.x) / scaling.std) ** 2, 0.0)
+            err = np.sqrt(sq.sum() / (mask.sum() * n_state))
         export_info["val_rollout_nrmse"] = float(err) if np.isfinite(err) else math.inf
 
     info = {
@@ -599,22 +614,25 @@ def fit_deep_koopman(
         "epochs_run": state.epoch_done,
         "stopped_early": state.epoch_done < cfg.max_epochs,
         "resumed_from_epoch": resumed_from,
-        "train_seconds": state.train_seconds,
         "device": context.device,
-        "torch_threads": max(1, len(os.sched_getaffinity(0))) if context.device == "cpu" else 0,
         "n_lift": model.n_lift,
         "n_train_trajectories": int(len(train_idx)),
         "n_val_trajectories": int(len(val_idx)),
         "refit": cfg.refit,
         **export_info,
     }
-    return FitResult(model=model, history=state.history, info=info)
+    timing = {
+        "train_seconds": state.train_seconds,
+        "windows_per_second": state.windows / state.train_seconds if state.train_seconds else 0.0,
+        "torch_threads": torch.get_num_threads(),
+    }
+    return FitResult(model=model, history=state.history, info=info, timing=timing)
 
 
-def _numpy_encoder(net: DeepKoopmanNet, activation: str, scaling: StateScaling) -> NumpyEncoder:
+def _numpy_encoder(net: DeepKoopmanNet, activation: str, scaling: StateScaling) -> EncoderLift:
     """Float64 numpy copy of the encoder of ``net``."""
     linears = [m for m in net.encoder if isinstance(m, nn.Linear)]
-    return NumpyEncoder(
+    return EncoderLift(
         weights=tuple(m.weight.detach().double().cpu().numpy() for m in linears),
         biases=tuple(m.bias.detach().double().cpu().numpy() for m in linears),
         activation=activation,
@@ -622,55 +640,38 @@ def _numpy_encoder(net: DeepKoopmanNet, activation: str, scaling: StateScaling) 
     )
 
 
-def lstsq_K_scaled(
-    encoder: NumpyEncoder,
-    x: np.ndarray,
-    rbf: RbfFeatures | None,
-    ridge: float,
-) -> np.ndarray:
-    """EDMD ``K_s`` on the scaled lift ``[x/std, g, RBF]`` of all pairs of ``x``."""
-    parts = [x / encoder.scaling.std, encoder(x)]
-    if rbf is not None:
-        parts.append(rbf.transform(x))
-    z = np.concatenate(parts, axis=-1)
-    z_now = z[:, :-1].reshape(-1, z.shape[-1])
-    z_next = z[:, 1:].reshape(-1, z.shape[-1])
-    return fit_linear_map(z_now, z_next, ridge)
-
-
 def _export(
     net: DeepKoopmanNet,
-    x_train: np.ndarray,
+    train: TrainingSet,
     scaling: StateScaling,
-    rbf: RbfFeatures | None,
+    rbf: RbfLift | None,
     cfg: DeepKoopmanConfig,
-    model_cls: type[DeepKoopmanModel],
-) -> tuple[DeepKoopmanModel, dict[str, float]]:
+) -> tuple[LinearKoopman, dict[str, float]]:
     """Float64 arrays of the trained ``net`` (K optionally refitted, then clipped)."""
     encoder = _numpy_encoder(net, cfg.activation, scaling)
+    lift = state_lift(train.n_state, encoder, *([rbf] if rbf is not None else []))
     K_s = net.K.weight.detach().double().cpu().numpy()
     info = {"spectral_radius_trained": spectral_radius(K_s)}
     if cfg.refit:
-        K_s = lstsq_K_scaled(encoder, x_train, rbf, cfg.refit_ridge)
+        G, A, _ = accumulate_gram(lift, train)
+        K = solve_koopman(G, A, cfg.refit_ridge)
+        K_s = state_units_to_scaled(K, scaling.std)
         info["spectral_radius_refit"] = spectral_radius(K_s)
     if cfg.spectral_radius_max is not None:
         K_s = clip_spectral_radius(K_s, cfg.spectral_radius_max)
     K = scaled_to_state_units(K_s, scaling.std)
     info["spectral_radius"] = spectral_radius(K)
-    C = state_output_map(x_train.shape[-1], K.shape[0])
-    return model_cls(K, C, encoder, rbf), info
+    C = state_output_map(train.n_state, K.shape[0])
+    return LinearKoopman(K, C, lift), info
 
 
-def net_from_model(model: DeepKoopmanModel) -> DeepKoopmanNet:
-    """A float64 torch twin of a fitted model (for checks that both lifts agree)."""
-    enc = model.encoder
+def net_from_model(model: LinearKoopman) -> DeepKoopmanNet:
+    """A float64 torch twin of a fitted deep model (for checks that both lifts agree)."""
+    assert isinstance(model.lift, Concat)
+    enc = next(p for p in model.lift.parts if isinstance(p, EncoderLift))
+    rbf = next((p for p in model.lift.parts if isinstance(p, RbfLift)), None)
     net = DeepKoopmanNet(
-        enc.n_state,
-        enc.n_observables,
-        enc.hidden_widths,
-        enc.activation,
-        enc.scaling,
-        model.rbf,
+        enc.n_in, enc.n_out, enc.hidden_widths, enc.activation, enc.scaling, rbf
     ).double()
     linears = [m for m in net.encoder if isinstance(m, nn.Linear)]
     with torch.no_grad():

@@ -1,11 +1,13 @@
-"""EDMD on Gaussian RBFs: ``z = [x, RBF_1(x) .. RBF_n(x)]``, ``K`` by least squares.
+"""EDMD on fixed dictionaries, and the linear yardsticks.
 
-The states are the first observables, so the output map ``C = [I 0]`` is exact.
+- ``EdmdRbf``: ``z = [x, 1, RBF(x)]`` with the model's RBF set from ``cluster-rbf``.
+- ``Dmd``: ``z = [x, 1]``, DMD with an affine term (exact for free flight alone).
+- ``Freeze``: ``K = I`` on ``z = x``, the prediction "nothing moves".
 """
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -14,126 +16,79 @@ from koopcli.models.base import (
     Estimator,
     FitContext,
     FitResult,
-    KoopmanModel,
+    LinearKoopman,
     ModelConfig,
-    state_output_map,
+    TrainingSet,
 )
-from koopcli.observables.rbf import RbfFeatures, StateScaling
+from koopcli.models.linear_fit import MIN_RIDGE, check_ridge, fit_edmd
+from koopcli.models.spectral import clip_spectral_radius
+from koopcli.observables import state_lift
+from koopcli.observables.identity import IdentityLift
 
 
 class EdmdConfig(ModelConfig):
-    """Hyperparameters of EDMD-RBF (``train.<system>.rbf``)."""
+    """Hyperparameters of an EDMD fit (``train.<system>.<model>``)."""
 
     ridge: float = Field(
-        1e-12,
+        1e-10,
         ge=0,
-        description="Tikhonov weight on K, relative to the mean diagonal of Z^T Z; "
-        "0 (exact least squares) or at least 1e-12",
+        description=f"Tikhonov weight relative to the unit-scaled Gram diagonal; 0 (exact "
+        f"least squares) or at least {MIN_RIDGE}",
+    )
+    spectral_radius_max: float | None = Field(
+        1.0,
+        gt=0,
+        description="eigenvalues of K beyond this modulus are pulled onto it (as for the deep "
+        "models), so long rollouts stay bounded; null: K as fitted",
     )
 
     @field_validator("ridge")
     @classmethod
     def _useful_ridge(cls, value: float) -> float:
-        if 0.0 < value < MIN_RIDGE:
-            raise ValueError(f"must be 0 or at least {MIN_RIDGE}; smaller is round-off")
-        return value
+        return check_ridge(value)
 
 
-MIN_RIDGE = 1e-12
-"""Smallest useful relative ridge: below it the Gram route loses double precision."""
-
-
-def fit_linear_map(z_now: np.ndarray, z_next: np.ndarray, ridge: float = 0.0) -> np.ndarray:
-    """Least-squares ``K`` with ``z_next ~= z_now @ K.T``; both (n_pairs, n_lift).
-
-    ``ridge == 0``: the minimum-norm least-squares solution through the SVD of ``Z``
-    (exact, slower). ``ridge >= MIN_RIDGE``: Tikhonov through the eigen-decomposition of
-    the Gram matrix, ``K^T = V diag(1 / (w + lam)) V^T Z^T Z'`` with ``Z^T Z = V diag(w)
-    V^T`` and ``lam = ridge * mean(w)`` (relative to the mean diagonal of ``Z^T Z``), about
-    ten times faster for tall data; ``lam`` bounds the condition number it inverts.
-    """
-    if ridge == 0.0:
-        kt, *_ = np.linalg.lstsq(z_now, z_next, rcond=None)
-        return kt.T
-    if ridge < MIN_RIDGE:
-        raise ValueError(f"ridge={ridge} is below {MIN_RIDGE} (use 0 for exact least squares)")
-    w, v = np.linalg.eigh(z_now.T @ z_now)
-    lam = ridge * float(np.mean(w))
-    kt = v @ ((v.T @ (z_now.T @ z_next)) / (np.maximum(w, 0.0) + lam)[:, None])
-    return kt.T
-
-
-def consecutive_pairs(trajectories: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """All (x_t, x_{t+1}) pairs of (n_traj, n_steps, n_state): two (n_pairs, n_state)."""
-    n_state = trajectories.shape[-1]
-    return (
-        trajectories[:, :-1].reshape(-1, n_state),
-        trajectories[:, 1:].reshape(-1, n_state),
-    )
-
-
-def lift_states_and_rbf(x: np.ndarray, rbf: RbfFeatures) -> np.ndarray:
-    """``[x, RBF(x)]`` for ``x`` (..., n_state): shape (..., n_state + n_rbf)."""
-    return np.concatenate([x, rbf.transform(x)], axis=-1)
-
-
-class EdmdRbfModel(KoopmanModel):
-    """Fitted EDMD-RBF model: ``K``, ``C`` and the RBFs that lift a state."""
-
-    family: ClassVar[str] = "rbf"
-
-    def __init__(self, K: np.ndarray, C: np.ndarray, rbf: RbfFeatures) -> None:
-        super().__init__(K, C)
-        self.rbf = rbf
-
-    def lift(self, x: np.ndarray) -> np.ndarray:
-        return lift_states_and_rbf(x, self.rbf)
-
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        return {
-            "K": self.K,
-            "C": self.C,
-            "centers": self.rbf.centers,
-            "scale_mean": self.rbf.scaling.mean,
-            "scale_std": self.rbf.scaling.std,
-        }
-
-    def attrs(self) -> dict[str, Any]:
-        return {"eps": float(self.rbf.eps), "n_rbf": self.rbf.n_rbf}
-
-    @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], attrs: dict[str, Any]) -> EdmdRbfModel:
-        centers, mean = arrays["centers"], arrays["scale_mean"]
-        n_state = mean.shape[0]
-        if (
-            centers.ndim != 2
-            or centers.shape[1] != n_state
-            or arrays["scale_std"].shape != mean.shape
-            or arrays["K"].shape[0] != n_state + centers.shape[0]
-            or arrays["C"].shape[0] != n_state
-        ):
-            raise ValueError("K, C, centers and scaling have inconsistent shapes")
-        rbf = RbfFeatures(
-            centers=arrays["centers"],
-            scaling=StateScaling(mean=arrays["scale_mean"], std=arrays["scale_std"]),
-            eps=float(attrs["eps"]),
-        )
-        return cls(arrays["K"], arrays["C"], rbf)
+def bounded(model: LinearKoopman, rho_max: float | None) -> LinearKoopman:
+    """``model`` with its spectral radius bounded by ``rho_max`` (``None``: unchanged)."""
+    if rho_max is None:
+        return model
+    K = clip_spectral_radius(model.K, rho_max)
+    return LinearKoopman(K, model.C, model.lift)
 
 
 class EdmdRbf(Estimator):
-    """EDMD over all consecutive pairs of all training trajectories."""
+    """EDMD over all consecutive pairs of the training windows, lifted by ``[x, 1, RBF]``."""
 
     Config: ClassVar[type[ModelConfig]] = EdmdConfig
-    needs_rbf: ClassVar[bool] = True
     config: EdmdConfig
 
-    def fit(self, trajectories: np.ndarray, context: FitContext) -> FitResult:
+    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
         if context.rbf is None:
-            raise ValueError("EDMD-RBF needs the RBF centres from cluster-rbf")
-        x_now, x_next = consecutive_pairs(trajectories)
-        z_now = lift_states_and_rbf(x_now, context.rbf)
-        z_next = lift_states_and_rbf(x_next, context.rbf)
-        K = fit_linear_map(z_now, z_next, self.config.ridge)
-        C = state_output_map(trajectories.shape[-1], K.shape[0])
-        return FitResult(model=EdmdRbfModel(K, C, context.rbf))
+            raise ValueError("EDMD-RBF needs its RBF set from cluster-rbf")
+        model = fit_edmd(state_lift(data.n_state, context.rbf), data, self.config.ridge)
+        return FitResult(model=bounded(model, self.config.spectral_radius_max))
+
+
+class Dmd(Estimator):
+    """DMD with a constant: ``z = [x, 1]`` (linear on the state plus an offset)."""
+
+    Config: ClassVar[type[ModelConfig]] = EdmdConfig
+    config: EdmdConfig
+
+    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+        model = fit_edmd(state_lift(data.n_state), data, self.config.ridge)
+        return FitResult(model=bounded(model, self.config.spectral_radius_max))
+
+
+class FreezeConfig(ModelConfig):
+    """No hyperparameters."""
+
+
+class Freeze(Estimator):
+    """``x_t = x_0`` for every step: the yardstick a model must beat to say anything."""
+
+    Config: ClassVar[type[ModelConfig]] = FreezeConfig
+
+    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+        n = data.n_state
+        return FitResult(model=LinearKoopman(np.eye(n), np.eye(n), IdentityLift(n)))

@@ -1,4 +1,8 @@
-"""Report building blocks; ``SYSTEM_SECTIONS`` maps a system to its own figures."""
+"""Report building blocks; ``SYSTEM_SECTIONS`` maps a system module to its own figures.
+
+A system without an entry gets only the generic section every entry has (error curves,
+tables, paired differences, phases, spectra), so a new system needs no report code.
+"""
 
 from __future__ import annotations
 

@@ -50,9 +50,9 @@ def block_section(doc: Document, ctx: SystemContext) -> None:
         f"{ctx.data.attrs['dt']} s; {stuck.mean():.0%} of the training runs end stuck "
         f"(|xdot| < v_c = {block.friction.coulomb_velocity:.3g} m/s)."
     )
-    if ctx.rbf is not None:
+    if ctx.rbf:
         samples = ctx.data.train.x.reshape(-1, 2)
-        centres = {k: ctx.rbf.sets[k].centers for k in ("kmeans", "uniform") if k in ctx.rbf.sets}
+        centres = {k: v.members[0].centers for k, v in ctx.rbf.items()}
         doc.figure(
             figs.samples_and_centres(
                 samples,
@@ -61,35 +61,20 @@ def block_section(doc: Document, ctx: SystemContext) -> None:
                 ("x (m)", "xdot (m/s)"),
                 "Block: training samples and RBF centres",
             ),
-            "Block: training states (red) with the k-means RBF centres and the uniform "
-            "baseline centres (Fig. 5 style).",
+            "Block: training states (red) with each model's RBF centres (first replicate; "
+            "Fig. 5 style).",
         )
     if not ctx.results:
         return
     show = ctx.example_indices()
-    stride = int(ctx.results[0].rollouts.attrs["stride"])
-    preds = {
-        r.name: r.rollouts.x_pred[show] for r in ctx.results if r.name in ("rbf", "dkn", "combined")
-    } or {r.name: r.rollouts.x_pred[show] for r in ctx.results}
+    koopman = [r for r in ctx.results if r.metrics["role"] == "koopman"]
     doc.figure(
         figs.predictions(
-            ctx.results[0].rollouts.t,
-            ctx.strided_truth(stride)[show],
-            preds,
+            ctx.t,
+            ctx.strided_truth()[show],
+            {r.name: r.x_pred[show] for r in koopman},
             ("x (m)", "xdot (m/s)"),
             "Block: linear Koopman predictions from the first state",
         ),
         "Block: true (black) vs predicted (dashed) validation trajectories (Fig. 10).",
     )
-    by_name = {r.name: r.metrics for r in ctx.results}
-    if "rbf" in by_name and "rbf_uniform" in by_name:
-        h = str(max(int(k) for k in by_name["rbf"]["horizons"]))
-        km = by_name["rbf"]["horizons"].get(h, {}).get("nrmse")
-        un = by_name["rbf_uniform"]["horizons"].get(h, {}).get("nrmse")
-        if km is not None and un is not None:
-            verdict = "better" if km < un else "not better"
-            doc.paragraph(
-                f"Centre placement: over steps 1..{h}, EDMD on k-means centres reaches a "
-                f"normalised RMSE of {km:.4g} against {un:.4g} with the same number of centres "
-                f"drawn uniformly in the data box: k-means placement is {verdict}."
-            )

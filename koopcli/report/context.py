@@ -1,4 +1,4 @@
-"""What the report's per-system sections receive: artefacts already read back."""
+"""What the report's sections receive: artefacts already read back."""
 
 from __future__ import annotations
 
@@ -7,27 +7,32 @@ from typing import Any
 
 import numpy as np
 
-from koopcli.io.artefacts import EvalRollouts, RbfSets, TrajectorySet
+from koopcli.io.artefacts import RbfSet, TrajectorySet
 from koopcli.params import Params
 
 
 @dataclass
 class ModelResults:
-    """One evaluated model: metrics JSON, per-step CSV columns, rollouts, training history."""
+    """One evaluated model: its metrics block, per-step curves, first-member predictions
+    (n_val, n_steps, n_state), eigenvalues (or None) and training history."""
 
     name: str
     metrics: dict[str, Any]
-    per_step: dict[str, np.ndarray]
-    rollouts: EvalRollouts
+    curves: dict[str, np.ndarray]
+    x_pred: np.ndarray
+    eigenvalues: np.ndarray | None
     history: dict[str, np.ndarray]
 
 
 @dataclass
 class SystemContext:
-    system: str
+    entry: str
+    module: str
     data: TrajectorySet
-    rbf: RbfSets | None
+    rbf: dict[str, RbfSet]
     results: list[ModelResults]
+    summary: dict[str, Any]
+    t: np.ndarray
     params: Params
 
     def example_indices(self) -> np.ndarray:
@@ -36,5 +41,6 @@ class SystemContext:
         n = min(self.params.report.n_examples, n_val)
         return np.unique(np.linspace(0, n_val - 1, n).round().astype(int))
 
-    def strided_truth(self, stride: int) -> np.ndarray:
-        return self.data.val.x[:, ::stride]
+    def strided_truth(self) -> np.ndarray:
+        stride = self.params.stride(self.entry)
+        return self.data.val.x[:, ::stride][:, : self.t.size]

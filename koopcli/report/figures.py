@@ -14,16 +14,53 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
-MODEL_COLOURS = {
-    "rbf": "tab:blue",
-    "rbf_uniform": "tab:gray",
-    "dkn": "tab:orange",
-    "combined": "tab:red",
-}
-
 
 def colour(model: str) -> str:
-    return MODEL_COLOURS.get(model, "tab:green")
+    """The model's colour from the registry (``ModelSpec.colour``)."""
+    from koopcli.models import MODELS
+
+    spec = MODELS.get(model)
+    return spec.colour if spec is not None else "tab:green"
+
+
+def linestyle(model: str) -> str:
+    """Yardsticks dashed, Koopman models solid."""
+    from koopcli.models import MODELS
+
+    spec = MODELS.get(model)
+    return "--" if spec is not None and spec.role == "yardstick" else "-"
+
+
+def pose_error_curves(
+    curves: Mapping[str, Mapping[str, np.ndarray]],
+    panels: Sequence[tuple[str, str]],
+    dt_model: float,
+    confidence: float,
+    title: str,
+) -> Figure:
+    """Fig. 7: mean error per prediction step with its confidence band, one panel per
+    ``(column prefix, y label)`` in ``panels``, one line per model.
+
+    ``curves[model]`` holds the per-step CSV columns (``<prefix>_mean``, ``_low``, ``_high``).
+    """
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8), squeeze=False)
+    for ax, (prefix, label) in zip(axes[0], panels, strict=True):
+        for model, c in curves.items():
+            if f"{prefix}_mean" not in c:
+                continue
+            t = c["step"] * dt_model * 1e3
+            ax.plot(t, c[f"{prefix}_mean"], color=colour(model), ls=linestyle(model), lw=1.3,
+                    label=model)
+            ax.fill_between(t, c[f"{prefix}_low"], c[f"{prefix}_high"], color=colour(model),
+                            alpha=0.18, lw=0)
+        ax.set_yscale("log")
+        ax.set_xlabel("prediction time (ms)")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{title}: mean over drops, {confidence:.0%} band")
+    fig.tight_layout()
+    return fig
 
 
 def error_vs_step(
@@ -119,10 +156,10 @@ def samples_and_centres(
     i, j = axes_idx
     fig, ax = plt.subplots(figsize=(6, 4.5))
     ax.scatter(samples[:, i], samples[:, j], s=1, color="tab:red", alpha=0.25, label="training")
-    markers = {"kmeans": ("x", "k"), "combined": ("+", "tab:blue"), "uniform": (".", "tab:gray")}
-    for name, c in centre_sets.items():
-        marker, col = markers.get(name, ("^", "tab:green"))
-        ax.scatter(c[:, i], c[:, j], marker=marker, color=col, s=30, label=f"{name} centres")
+    markers = ("x", "+", ".", "^", "s")
+    for k, (name, c) in enumerate(centre_sets.items()):
+        ax.scatter(c[:, i], c[:, j], marker=markers[k % len(markers)], color=colour(name), s=30,
+                   label=f"{name} centres")
     ax.set_xlabel(axis_labels[0])
     ax.set_ylabel(axis_labels[1])
     ax.set_title(title)

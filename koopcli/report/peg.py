@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
-from koopcli.systems.peg_geometry import PegGeometry, chamfer_outline
+from koopcli.systems.peg.geometry import PegGeometry, chamfer_outline
 
 MM = 1e3
 
@@ -104,13 +104,8 @@ def insertion_depths(true_depth: np.ndarray, predicted: dict[str, np.ndarray]) -
     lim = [0.0, 1.0]
     for model, depth in predicted.items():
         both = np.isfinite(depth) & np.isfinite(true_depth)
-        asc.scatter(
-            true_depth[both] * MM,
-            depth[both] * MM,
-            s=12,
-            color=figs.colour(model),
-            label=f"{model} ({both.sum()})",
-        )
+        asc.scatter(true_depth[both] * MM, depth[both] * MM, s=10, color=figs.colour(model),
+                    label=f"{model} ({both.sum()})")
         if both.any():
             lim = [
                 min(lim[0], (true_depth[both] * MM).min()),
@@ -120,23 +115,44 @@ def insertion_depths(true_depth: np.ndarray, predicted: dict[str, np.ndarray]) -
     asc.set_xlabel("true depth (mm)")
     asc.set_ylabel("depth detected in the predicted states (mm)")
     asc.set_title("predicted vs true insertion depth")
-    asc.legend(fontsize=8)
+    asc.legend(fontsize=7)
     fig.tight_layout()
     return fig
 
 
+def _depths(values: list[float | None]) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+
+
 def peg_section(doc: Document, ctx: SystemContext) -> None:
     geometry = PegGeometry.from_attrs(ctx.data.attrs["system_attrs"])
-    inserted = ctx.data.train.per_trajectory.get("inserted")
-    depth = ctx.data.val.per_trajectory.get("insertion_depth")
+    cfg = ctx.data.attrs["params"]
+    pt = ctx.data.val.per_trajectory
+    has_two = np.asarray(pt.get("first_two_point", np.full(ctx.data.val.x.shape[0], -1))) >= 0
+    left = int(np.sum(ctx.data.train.per_trajectory.get("left_domain", 0))) + int(
+        np.sum(pt.get("left_domain", 0))
+    )
     text = (
         f"{ctx.data.train.x.shape[0]} training and {ctx.data.val.x.shape[0]} validation drops "
-        f"of {ctx.data.attrs['params']['duration']} s sampled at {ctx.data.attrs['dt']} s."
+        f"of at most {cfg['duration']} s sampled at {ctx.data.attrs['dt']} s, initial tilt "
+        f"within +-{cfg['tilt_max_deg']} deg. {has_two.mean():.0%} of the validation drops "
+        f"reach a two-point contact. "
     )
-    if inserted is not None:
-        text += f" {np.mean(inserted):.0%} of the training drops end inside the hole."
+    if cfg.get("settle_after_two_point") is None:
+        text += "Each drop's whole length is its task and is scored (the wide stress case). "
+    else:
+        text += (
+            f"A drop's task window ends {cfg['settle_after_two_point'] * 1e3:g} ms after its "
+            "first two-point contact (where the outcome is read) and the error is scored up "
+            "to that contact, the paper's regime. "
+        )
+    if cfg.get("domain_tilt_max_deg") is not None:
+        text += (
+            f"{left} of all drops tilted past {cfg['domain_tilt_max_deg']} deg, out of the "
+            "study's domain: their windows end there (they are counted, not dropped). "
+        )
     text += (
-        f" A two-point contact needs an insertion depth of at least "
+        f"A two-point contact needs an insertion depth of at least "
         f"{geometry.min_two_point_depth * MM:.2f} mm."
     )
     doc.paragraph(text)
@@ -146,77 +162,60 @@ def peg_section(doc: Document, ctx: SystemContext) -> None:
         "Peg: lower-corner paths of a few validation drops over the chamfer outline; the peg "
         "is drawn at release (dotted) and at the end (solid).",
     )
-    if ctx.rbf is not None:
+    if ctx.rbf:
         samples = ctx.data.train.x[:, ::10].reshape(-1, 6)
-        centres = {k: ctx.rbf.sets[k].centers for k in ("kmeans", "combined") if k in ctx.rbf.sets}
+        centres = {k: v.members[0].centers for k, v in ctx.rbf.items() if k != "rbf_large"}
         doc.figure(
             figs.samples_and_centres(
                 samples, centres, (0, 1), ("x (m)", "y (m)"), "Peg: training samples and centres"
             ),
-            "Peg: training states (red, every 10th sample) and the k-means RBF centres, in the "
-            "(x, y) plane; theta is left out of the picture but used in the clustering (Fig. 5).",
-        )
-        doc.figure(
-            figs.samples_and_centres(
-                samples, centres, (1, 4), ("y (m)", "ydot (m/s)"), "Peg: centres in (y, ydot)"
-            ),
-            "Peg: the same centres in (y, ydot): k-means puts them where the drops spend time, "
-            "close to the contact manifold.",
+            "Peg: training states (red, every 10th sample) and each model's RBF centres (first "
+            "replicate) in the (x, y) plane; theta is left out of the picture but used in the "
+            "clustering (Fig. 5).",
         )
     if not ctx.results:
         return
-    stride = int(ctx.results[0].rollouts.attrs["stride"])
-    truth = ctx.strided_truth(stride)
+    truth = ctx.strided_truth()
     i = int(show[0])
     doc.figure(
         example_prediction(
             geometry,
-            ctx.results[0].rollouts.t,
+            ctx.t,
             truth[i],
-            {r.name: r.rollouts.x_pred[i] for r in ctx.results if r.name != "rbf_uniform"},
+            {r.name: r.x_pred[i] for r in ctx.results if r.metrics["role"] == "koopman"
+             or r.name == "knn"},
         ),
         f"Peg: validation drop {i}, true (black) and each model's linear prediction from the "
         "release state (Fig. 6).",
     )
     outcomes = {r.name: r.metrics.get("outcomes", {}) for r in ctx.results}
-    if depth is not None:
+    first = next(iter(outcomes.values()), {})
+    if "true_depth" in first:
         doc.figure(
             insertion_depths(
-                depth,
-                {
-                    m: np.array([np.nan if v is None else v for v in o["predicted_depth"]])
-                    for m, o in outcomes.items()
-                    if "predicted_depth" in o
-                },
+                _depths(first["true_depth"]),
+                {m: _depths(o["predicted_depth"]) for m, o in outcomes.items()
+                 if m in ("rbf", "rbf_large", "dkn", "combined", "knn")},
             ),
             "Peg: insertion depth at the first two-point contact, true distribution and as "
-            "detected in each model's predicted states (same geometry).",
+            "detected in each model's predicted states (same geometry, first replicate).",
         )
     rows = []
     for model, o in outcomes.items():
-        if "confusion" in o:
-            c = o["confusion"]
-            rows.append(
-                [
-                    model,
-                    c["true_inserted_pred_inserted"],
-                    c["true_inserted_pred_not"],
-                    c["true_not_pred_inserted"],
-                    c["true_not_pred_not"],
-                    o["accuracy"],
-                    o.get("depth_mae_mm"),
-                ]
-            )
+        if "confusion" not in o:
+            continue
+        c = o["confusion"]
+        rows.append([model, o["accuracy"], o["base_rate"], *(c[a][b] for a in range(3)
+                                                             for b in range(3)),
+                     o.get("depth_mae_mm")])
     if rows:
-        doc.table(
-            [
-                "model",
-                "inserted, predicted inserted",
-                "inserted, predicted not",
-                "not inserted, predicted inserted",
-                "not, predicted not",
-                "accuracy",
-                "depth MAE (mm)",
-            ],
-            rows,
+        classes = first["classes"]
+        doc.paragraph(
+            "Outcomes read off each model's predicted states (first replicate) against the "
+            f"truth: {', '.join(classes)}. The base rate is the accuracy of always answering "
+            f"the most common true outcome ({first['majority_class']}); a model that does not "
+            "beat it has not learned the outcome."
         )
+        header = ["model", "accuracy", "base rate"]
+        header += [f"true {a[:3]} / pred {b[:3]}" for a in classes for b in classes]
+        doc.table([*header, "depth MAE (mm)"], rows)

@@ -1,38 +1,55 @@
-"""The report's generated sentences: which model is best at which horizon."""
+"""The report's generated sentences, from the paired comparisons of ``evaluate``."""
 
 from __future__ import annotations
 
 from typing import Any
 
+from koopcli.stats import PairedDifference, separation_sentence
 
-def _overlaps(a: dict[str, Any], b: dict[str, Any]) -> bool:
-    if None in (a["ci_low"], a["ci_high"], b["ci_low"], b["ci_high"]):
-        return True
-    return a["ci_low"] <= b["ci_high"] and b["ci_low"] <= a["ci_high"]
+CLAIM = ("combined", "dkn", "rbf")
+"""The paper's ordering on the peg (sec. V-C, Fig. 7): combined < DKN < RBF."""
 
 
-def best_model_paragraph(metrics: dict[str, dict[str, Any]]) -> str:
-    """One sentence per horizon naming the best model and whether its CI overlaps the next."""
-    horizons = sorted({int(h) for m in metrics.values() for h in m["horizons"]})
-    sentences = []
-    for h in horizons:
-        scored = [
-            (m["horizons"][str(h)]["nrmse"], name, m["horizons"][str(h)])
-            for name, m in metrics.items()
-            if str(h) in m["horizons"] and m["horizons"][str(h)]["nrmse"] is not None
-        ]
-        if not scored:
+def to_diff(record: dict[str, Any]) -> PairedDifference:
+    """A comparison record of metrics.json back as a :class:`PairedDifference`."""
+    nan = float("nan")
+    fields = {k: (nan if v is None else v) for k, v in record.items()}
+    fields["seed_diffs"] = tuple(nan if v is None else v for v in record["seed_diffs"])
+    return PairedDifference(**fields)
+
+
+def find(records: list[dict[str, Any]], a: str, b: str) -> tuple[PairedDifference, int] | None:
+    """The comparison of ``a`` and ``b`` and its orientation (+1: a - b, -1: b - a)."""
+    for rec in records:
+        if rec["model_a"] == a and rec["model_b"] == b:
+            return to_diff(rec), 1
+        if rec["model_a"] == b and rec["model_b"] == a:
+            return to_diff(rec), -1
+    return None
+
+
+def claim_sentence(records: list[dict[str, Any]], label: str) -> str:
+    """Whether combined < dkn < rbf holds at one horizon, pair by pair."""
+    parts = []
+    for a, b in zip(CLAIM[:-1], CLAIM[1:], strict=True):
+        found = find(records, a, b)
+        if found is None:
+            parts.append(f"{a} vs {b}: not both evaluated")
             continue
-        scored.sort(key=lambda item: item[0])
-        best_value, best, best_ci = scored[0]
-        text = f"Over steps 1..{h}, {best} is best (normalised RMSE {best_value:.3g})"
-        if len(scored) > 1:
-            second_value, second, second_ci = scored[1]
-            verdict = (
-                "its confidence interval overlaps that of"
-                if _overlaps(best_ci, second_ci)
-                else "clearly ahead of, with no CI overlap,"
-            )
-            text += f"; {verdict} {second} ({second_value:.3g})"
-        sentences.append(text + ".")
-    return " ".join(sentences) if sentences else "No finite errors to compare."
+        d, sign = found
+        mean = sign * d.mean
+        lo, hi = sorted((sign * d.t_low, sign * d.t_high))
+        if d.separated and mean < 0:
+            verdict = f"{a} < {b} holds (separated)"
+        elif d.separated:
+            verdict = f"{a} < {b} is reversed: {a} is worse (separated)"
+        else:
+            verdict = f"{a} and {b} cannot be separated"
+        parts.append(f"{verdict}, {a} - {b} = {mean:.3g} [{lo:.3g}, {hi:.3g}]")
+    return f"Paper's ordering at {label}: " + "; ".join(parts) + "."
+
+
+def pair_sentence(records: list[dict[str, Any]], models: list[str], label: str) -> str:
+    """``separation_sentence`` over the comparisons among ``models`` only."""
+    keep = [to_diff(r) for r in records if r["model_a"] in models and r["model_b"] in models]
+    return separation_sentence(keep, label) if keep else ""

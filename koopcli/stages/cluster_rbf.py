@@ -1,8 +1,8 @@
-"""Stage ``cluster-rbf``: k-means RBF centres on the training states (scaled).
+"""Stage ``cluster-rbf``: the RBF set a model lifts with, fitted on the training states.
 
-Writes three centre sets: ``kmeans`` (the EDMD-RBF model's, ``n_centers``), ``combined``
-(the combined DKN+RBF model's, ``n_centers_combined``) and ``uniform`` (``n_centers``
-drawn uniformly in the data box, the baseline placement).
+One set per (study entry, model in ``rbf_models``), params ``cluster_rbf.<entry>.<model>``,
+written to ``data/<entry>/rbf/<model>.zarr`` with one member per replicate; a placement
+``contact`` clusters the samples the system marks as switching (contact).
 """
 
 from __future__ import annotations
@@ -13,56 +13,40 @@ from typing import Any
 import numpy as np
 
 from koopcli.errors import KoopError
-from koopcli.io.artefacts import read_trajectories, write_rbf
-from koopcli.observables.rbf import (
-    RbfFeatures,
-    StateScaling,
-    default_eps,
-    kmeans_centers,
-    uniform_centers,
-)
+from koopcli.io.artefacts import build_system, read_trajectories, write_rbf
+from koopcli.observables.rbf import Rbf
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
-from koopcli.seeding import int_seed_for, rng_for
+from koopcli.seeding import rng_for
 
 
-def _eps(value: float | str, centers: np.ndarray, scaling: StateScaling) -> tuple[float, str]:
-    if isinstance(value, str):
-        return default_eps(centers, scaling, value), value  # type: ignore[arg-type]
-    return float(value), "fixed"
-
-
-def run(params: Params, system: str, trajectories: Path, out: Path) -> dict[str, Any]:
-    config = params.clustering(system)
-    data = read_trajectories(trajectories, system)
-    samples = data.train.x.reshape(-1, data.train.x.shape[-1])
-    rng = rng_for(params.seed, "cluster-rbf", system)
-    if samples.shape[0] > config.max_samples:
-        samples = samples[rng.choice(samples.shape[0], config.max_samples, replace=False)]
-    scaling = StateScaling.fit(samples)
-    seed = int_seed_for(params.seed, "kmeans", system)
-    sets: dict[str, RbfFeatures] = {}
-    rules: dict[str, str] = {}
+def run(
+    params: Params, entry: str, model: str, trajectories: Path, out: Path
+) -> dict[str, Any]:
+    config = params.rbf_set(entry, model)
+    data = read_trajectories(trajectories, entry)
+    sim = build_system(data)
+    train = data.train
+    inside = np.arange(train.x.shape[1])[None, :] < train.length()[:, None]
+    samples = train.x[inside]
+    focus = sim.focus_mask(train.x, train.per_sample)[inside]
+    members = []
     try:
-        plan = (
-            ("kmeans", config.n_centers, config.eps),
-            ("combined", config.n_centers_combined, config.eps_combined),
-        )
-        for name, n_centers, eps in plan:
-            say(f"k-means: {n_centers} centres for the {name} set of {system}")
-            centers = kmeans_centers(samples, n_centers, scaling, seed, config.kmeans_n_init)
-            eps_value, rules[name] = _eps(eps, centers, scaling)
-            sets[name] = RbfFeatures(centers=centers, scaling=scaling, eps=eps_value)
+        for r in range(config.replicates):
+            say(f"{config.placement} placement: {config.n_centers} RBFs for {entry}/{model} "
+                f"(replicate {r + 1} of {config.replicates})")
+            rng = rng_for(params.seed, "cluster-rbf", entry, model, str(r))
+            members.append(Rbf(config).fit(samples, rng, focus))
     except ValueError as exc:
-        raise KoopError(f"cluster_rbf.{system}: {exc}") from None
-    uniform = uniform_centers(samples, config.n_centers, rng)
-    sets["uniform"] = RbfFeatures(centers=uniform, scaling=scaling, eps=sets["kmeans"].eps)
+        raise KoopError(f"cluster_rbf.{entry}.{model}: {exc}") from None
     attrs = {
-        "system": system,
+        "entry": entry,
+        "model": model,
         "params": dump(config),
-        "eps_rules": rules,
         "inputs": {"trajectories": data.fingerprint},
-        "fingerprint": fingerprint("cluster-rbf", params.seed, dump(config), data.fingerprint),
+        "fingerprint": fingerprint("cluster-rbf", params.seed, entry, model, dump(config),
+                                   data.fingerprint),
     }
-    write_rbf(out, sets, attrs)
-    return {name: {"n": feats.n_rbf, "eps": feats.eps} for name, feats in sets.items()}
+    write_rbf(out, members, attrs)
+    return {"n": config.n_centers, "replicates": config.replicates,
+            "eps": [m.eps for m in members]}

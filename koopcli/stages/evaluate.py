@@ -1,7 +1,12 @@
-"""Stage ``evaluate``: multi-step prediction from each validation trajectory's first state.
+"""Stage ``evaluate``: every model of a study entry predicts every validation drop.
 
-The model is rolled out linearly over the whole (strided) validation horizon with no
-re-lifting; the errors are summarised per step and over horizons with t-intervals.
+Each model (every member) is rolled out linearly from each validation trajectory's first
+state, with no re-lifting, over the drop's task window. The headline error is the *pose*
+error (the states the system names, e.g. x, y, theta of the peg) up to ``eval_end`` (the
+first two-point contact of a peg drop): per step in physical units and as a normalised RMS
+(each state divided by its training standard deviation). Per drop and horizon the RMS over
+steps 1..min(h, eval_end) is the unit of the statistics: intervals over drops, the spread
+over training seeds, and the paired difference of every pair of models on the same drops.
 """
 
 from __future__ import annotations
@@ -23,130 +28,229 @@ from koopcli.io.artefacts import (
     read_trajectories,
     require_fresh,
     write_eval,
+    write_timing,
 )
 from koopcli.io.store import write_file_atomic
-from koopcli.models import get_model
-from koopcli.models.base import KoopmanModel
+from koopcli.models import MODELS
 from koopcli.observables.rbf import StateScaling
-from koopcli.params import EvaluateConfig, Params, dump
+from koopcli.params import Params, dump
+from koopcli.stats import compare_all, seed_spread
+
+TO_END = "to_end"
+"""Horizon key of the error up to each drop's ``eval_end`` (the paper's headline)."""
 
 
-def time_rollout(model: KoopmanModel, x0: np.ndarray, n_steps: int, repeats: int) -> float:
-    """Best wall time per rollout step, s, for the whole validation batch."""
-    best = np.inf
-    for _ in range(repeats):
-        started = time.perf_counter()
-        model.rollout(x0, n_steps)
-        best = min(best, time.perf_counter() - started)
-    return float(best / max(n_steps, 1))
+def horizon_keys(horizons: tuple[int, ...]) -> list[str]:
+    return [f"h{h}" for h in horizons] + [TO_END]
 
 
-def summarise(
-    pred: np.ndarray,
-    true: np.ndarray,
-    std: np.ndarray,
-    config: EvaluateConfig,
-    state_names: list[str],
-) -> tuple[dict[str, Any], str]:
-    """Metrics dict and per-step CSV text for predictions vs truths (n_traj, n_steps, n_state)."""
-    nerr = m.normalised_error(pred, true, std)
-    per_step = m.t_interval(nerr, config.confidence)
-    rmse = m.rmse_per_state(pred, true)
-    horizons: dict[str, Any] = {}
-    for h in config.horizons:
-        ci = m.t_interval(m.horizon_rmse(nerr, h), config.confidence)
-        horizons[str(h)] = {
-            "nrmse": m.finite_or_none(ci.mean),
-            "ci_low": m.finite_or_none(ci.low),
-            "ci_high": m.finite_or_none(ci.high),
+def per_drop_rms(nerr: np.ndarray, end: np.ndarray, horizon: int | None) -> np.ndarray:
+    """RMS over steps 1..min(horizon, end_i) of ``nerr`` (..., n_drops, n_steps)."""
+    steps = np.arange(nerr.shape[-1])
+    stop = end if horizon is None else np.minimum(end, horizon)
+    mask = (steps[None, :] >= 1) & (steps[None, :] <= stop[:, None])
+    count = mask.sum(-1)
+    with np.errstate(over="ignore", invalid="ignore"):
+        sq = np.where(mask, nerr * nerr, 0.0).sum(-1)
+        # an empty window scores nothing (NaN, left out), not a perfect 0
+        return np.where(count > 0, np.sqrt(sq / np.maximum(count, 1)), np.nan)
+
+
+def _interval(values: np.ndarray, confidence: float) -> dict[str, float | None]:
+    """Mean over drops (of seed-averaged values) with its t-interval, plus the seed spread."""
+    finite = np.all(np.isfinite(values), axis=0)
+    ci = m.t_interval(values[:, finite].mean(axis=0), confidence)
+    spread = seed_spread(values[:, finite])
+    return m.json_safe(
+        {
+            "mean": float(ci.mean),
+            "ci_low": float(ci.low),
+            "ci_high": float(ci.high),
+            "seed_low": spread.low,
+            "seed_high": spread.high,
+            "seed_std": spread.std,
+            "n_drops": int(finite.sum()),
+            "n_diverged": int((~finite).sum()),
         }
-    full = m.t_interval(m.horizon_rmse(nerr, pred.shape[1] - 1), config.confidence)
-    summary = {
-        "n_trajectories": int(pred.shape[0]),
-        "n_steps": int(pred.shape[1] - 1),
-        "confidence": config.confidence,
-        "interval": "Student-t interval of the mean over validation trajectories",
-        "nrmse_full": m.finite_or_none(full.mean),
-        "nrmse_full_ci": [m.finite_or_none(full.low), m.finite_or_none(full.high)],
-        "horizons": horizons,
-        "final_rmse": {name: m.finite_or_none(rmse[-1, j]) for j, name in enumerate(state_names)},
-    }
+    )  # type: ignore[return-value]
+
+
+def _curves_csv(
+    pose_err: np.ndarray, pose_nerr: np.ndarray, full_nerr: np.ndarray, end: np.ndarray,
+    pose_names: list[str], confidence: float,
+) -> str:
+    """Per-step means over the drops still before their ``eval_end``, with t-intervals.
+
+    ``pose_err`` (n_members, n_drops, n_steps, n_pose) in display units; the normalised
+    errors (n_members, n_drops, n_steps). Members are averaged per drop first.
+    """
+    n_steps = pose_nerr.shape[-1]
+    cols = ["step", "n_drops", "pose_nrmse_mean", "pose_nrmse_low", "pose_nrmse_high",
+            "nrmse_mean", "nrmse_ci_low", "nrmse_ci_high"]
+    for name in pose_names:
+        cols += [f"err_{name}_mean", f"err_{name}_low", f"err_{name}_high"]
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    rmse_cols = [f"rmse_{name}" for name in state_names]
-    writer.writerow(["step", "nrmse_mean", "nrmse_ci_low", "nrmse_ci_high", *rmse_cols])
-    for t in range(pred.shape[1]):
-        row = [per_step.mean[t], per_step.low[t], per_step.high[t], *rmse[t]]
-        writer.writerow([t, *(f"{v:.6g}" for v in row)])
-    return summary, buf.getvalue()
+    writer.writerow(cols)
+    with np.errstate(invalid="ignore", over="ignore"):
+        pn, fn, pe = pose_nerr.mean(0), full_nerr.mean(0), pose_err.mean(0)
+    for t in range(n_steps):
+        live = (end >= t) & np.isfinite(pn[:, t])
+        if live.sum() < 1:
+            break
+        row: list[Any] = [t, int(live.sum())]
+        for series in (pn[live, t], fn[live, t], *(pe[live, t, j] for j in range(pe.shape[-1]))):
+            ci = m.t_interval(series, confidence)
+            row += [ci.mean, ci.low, ci.high]
+        writer.writerow([row[0], row[1], *(f"{v:.6g}" for v in row[2:])])
+    return buf.getvalue()
 
 
 def run(
     params: Params,
-    system: str,
-    model: str,
+    entry: str,
+    data_dir: Path,
     trajectories: Path,
-    model_file: Path,
     out: Path,
     metrics_out: Path,
-    plots_out: Path,
+    timing: Path | None = None,
 ) -> dict[str, Any]:
+    """Evaluate every model of ``entry``; model artefacts under ``data_dir/<entry>/models``."""
+    from koopcli.io import artefacts as a
+
     config = params.evaluate
-    data = read_trajectories(trajectories, system)
-    loaded = read_model(model_file, system, model, get_model(model))
-    require_fresh(
-        str(model_file), str(trajectories), loaded.attrs["inputs"]["trajectories"], data.fingerprint
-    )
-    stride = int(loaded.attrs["stride"])
+    data = read_trajectories(trajectories, entry)
+    sim = build_system(data)
+    stride = params.stride(entry)
     val = data.val.strided(stride)
-    true = val.x
-    n_steps = true.shape[1] - 1
+    n_steps = int(val.length().max()) - 1
     too_long = [h for h in config.horizons if h > n_steps]
     if too_long:
         raise KoopError(
-            f"evaluate.horizons: {too_long} exceed the {n_steps} model steps of the {system} "
-            f"validation runs (duration / dt / stride); lower them or lengthen the runs"
+            f"evaluate.horizons: {too_long} exceed the {n_steps} model steps of the {entry} "
+            "validation task windows; lower them or lengthen the drops"
         )
-    pred = loaded.model.rollout(true[:, 0], n_steps)
-    # per-state spread of the training states (constant states count as 1)
-    std = StateScaling.fit(data.train.x.reshape(-1, true.shape[-1])).std
-    state_names = list(data.attrs["state_names"])
-    summary, per_step_csv = summarise(pred, true, std, config, state_names)
-
-    sim = build_system(data)
-    nerr = m.normalised_error(pred, true, std)
-    phases = {}
-    for name, mask in sim.phase_masks(true, val.per_sample).items():
-        value, count = m.masked_rmse(nerr, mask)
-        phases[name] = {"nrmse": m.finite_or_none(value), "n_samples": count}
-    eig = loaded.model.spectrum()
-    summary.update(
-        {
-            "system": system,
-            "model": model,
-            "dt_model": float(loaded.attrs["dt_model"]),
-            "normalisation_std": [float(s) for s in std],
-            "phases": phases,
-            "outcomes": sim.outcome_metrics(pred, true, val.per_trajectory),
-            **m.spectral_summary(eig),
-            "n_lift": loaded.model.n_lift,
-            "parameter_count": loaded.model.parameter_count(),
-            "fit_seconds": float(loaded.attrs["fit_seconds"]),
-            "rollout_seconds_per_step": time_rollout(
-                loaded.model, true[:, 0], n_steps, config.timing_repeats
-            ),
-            "params_evaluate": dump(config),
-            "model_fingerprint": loaded.attrs["fingerprint"],
-        }
+    true = val.x[:, : n_steps + 1]
+    end = np.minimum(val.per_trajectory.get("eval_end", np.full(true.shape[0], n_steps)),
+                     n_steps)
+    task_end = np.minimum(val.length() - 1, n_steps)
+    train = data.train.strided(stride)
+    in_window = np.arange(train.x.shape[1])[None, :] < train.length()[:, None]
+    std = StateScaling.fit(train.x[in_window]).std
+    pose = list(sim.reported_pose())
+    names = list(data.attrs["state_names"])
+    pose_idx = [p.index for p in pose]
+    pose_names = [names[j] for j in pose_idx]
+    scale = np.array([p.scale for p in pose])
+    dt_model = float(data.attrs["dt"]) * stride
+    phases_true = sim.phase_masks(
+        true, {k: v[:, : n_steps + 1] for k, v in val.per_sample.items()}
     )
-    attrs = {
-        "system": system,
-        "model": model,
-        "stride": stride,
-        "inputs": {"trajectories": data.fingerprint, "model": loaded.attrs["fingerprint"]},
+    inside = np.arange(n_steps + 1)[None, :] <= end[:, None]
+
+    keys = horizon_keys(config.horizons)
+    limits: dict[str, int | None] = {f"h{h}": h for h in config.horizons} | {TO_END: None}
+    errors: dict[str, dict[str, np.ndarray]] = {k: {} for k in keys}
+    summary_models: dict[str, Any] = {}
+    tree: dict[str, Any] = {}
+    plots: dict[str, str] = {}
+    rollout_seconds: dict[str, float] = {}
+    for model in params.all_models:
+        path = a.model_path(data_dir, entry, model)
+        loaded = read_model(path, entry, model)
+        require_fresh(str(path), str(trajectories), loaded.attrs["inputs"]["trajectories"],
+                      data.fingerprint)
+        current = dump(params.model_config_for(entry, model))
+        if loaded.attrs.get("params") != current or loaded.attrs.get("stride") != stride:
+            raise KoopError(
+                f"{path}: stale, it was trained with other train.{entry}.{model} params or "
+                f"stride than params.yaml holds; rerun `koop train --system {entry} "
+                f"--model {model}`"
+            )
+        started = time.perf_counter()
+        preds = np.stack([mem.rollout(true[:, 0], n_steps) for mem in loaded.members])
+        rollout_seconds[model] = (time.perf_counter() - started) / max(n_steps, 1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            diff = preds - true[None]
+            scaled = diff / std
+            full_nerr = np.sqrt(np.mean(scaled * scaled, axis=-1))
+            pose_nerr = np.sqrt(np.mean(scaled[..., pose_idx] ** 2, axis=-1))
+            pose_err = np.abs(diff[..., pose_idx]) * scale
+        spec = MODELS[model]
+        info: dict[str, Any] = {
+            "role": spec.role,
+            "description": spec.description,
+            "n_members": len(loaded.members),
+            "n_lift": loaded.members[0].n_lift,
+            "parameter_count": loaded.members[0].parameter_count(),
+            "spectral_radius_members": loaded.attrs.get("spectral_radius"),
+            "model_fingerprint": loaded.attrs["fingerprint"],
+            "pose_nrmse": {},
+            "nrmse": {},
+            "pose_rmse": {},
+        }
+        for key in keys:
+            per_drop = per_drop_rms(pose_nerr, end, limits[key])
+            errors[key][model] = per_drop
+            info["pose_nrmse"][key] = _interval(per_drop, config.confidence)
+            info["nrmse"][key] = _interval(per_drop_rms(full_nerr, end, limits[key]),
+                                           config.confidence)
+        info["pose_rmse"] = {
+            name: _interval(per_drop_rms(pose_err[..., j], end, None), config.confidence)
+            for j, name in enumerate(pose_names)
+        }
+        info["pose_units"] = {name: p.unit for name, p in zip(pose_names, pose, strict=True)}
+        info["phases"] = {}
+        for phase, mask in phases_true.items():
+            mk = mask & inside
+            value, count = m.masked_rmse(np.nanmean(full_nerr, axis=0), mk)
+            info["phases"][phase] = {"nrmse": m.finite_or_none(value), "n_samples": count}
+        info["outcomes"] = sim.outcome_metrics(preds[0], true, {"task_end": task_end}, dt_model)
+        plots[model] = _curves_csv(pose_err, pose_nerr, full_nerr, end, pose_names,
+                                   config.confidence)
+        eig = loaded.members[0].spectrum()
+        node: dict[str, Any] = {"x_pred": preds[0].astype(np.float32)}
+        node.update({f"err_{k}": errors[k][model] for k in keys})
+        if eig is not None:
+            node["eig_real"], node["eig_imag"] = eig.real.copy(), eig.imag.copy()
+            info.update(m.spectral_summary(eig))
+        tree[model] = node
+        summary_models[model] = info
+
+    comparisons = {
+        key: [d.to_dict() for d in compare_all(errors[key], confidence=config.confidence,
+                                               n_boot=config.n_boot, seed=params.seed)]
+        for key in keys
     }
-    write_eval(out, pred, val.t, eig, attrs)
-    summary = m.json_safe(summary)
+    summary = m.json_safe({
+        "entry": entry,
+        "system": str(data.attrs["system"]),
+        "n_val": int(true.shape[0]),
+        "n_steps": n_steps,
+        "dt_model": dt_model,
+        "confidence": config.confidence,
+        "horizons": keys,
+        "pose_states": pose_names,
+        "normalisation_std": [float(s) for s in std],
+        "eval_end_steps": {"min": int(end.min()), "median": float(np.median(end)),
+                           "max": int(end.max())},
+        "left_domain": int(np.sum(val.per_trajectory.get("left_domain", 0))),
+        "params_evaluate": dump(config),
+        "models": summary_models,
+        "comparisons": comparisons,
+    })
+    attrs = {
+        "entry": entry,
+        "models": list(params.all_models),
+        "stride": stride,
+        "inputs": {"trajectories": data.fingerprint,
+                   **{k: v["model_fingerprint"] for k, v in summary_models.items()}},
+    }
+    write_eval(out, {**tree, "t": val.t[: n_steps + 1], "eval_end": end}, attrs)
     write_file_atomic(metrics_out, json.dumps(summary, indent=2, allow_nan=False) + "\n")
-    write_file_atomic(plots_out, per_step_csv)
-    return summary
+    for model, text in plots.items():
+        write_file_atomic(a.plots_path(data_dir, entry, model), text)
+    if timing is not None:
+        write_timing(timing, {"stage": f"evaluate@{entry}",
+                              "rollout_seconds_per_step": rollout_seconds})
+    return summary  # type: ignore[return-value]

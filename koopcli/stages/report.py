@@ -1,14 +1,14 @@
 """Stage ``report``: one self-contained HTML report and a Markdown summary.
 
-Built from whatever artefacts exist: a model not trained or evaluated yet is listed as
-missing, not a crash. Every figure comes from the pipeline's own artefacts.
+Built from whatever artefacts exist: an entry not evaluated yet is listed as missing, not
+a crash. Every figure comes from the pipeline's own artefacts; colours, roles and sections
+come from the registries, so no model is named here.
 """
 
 from __future__ import annotations
 
 import json
 import subprocess
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -18,27 +18,13 @@ from koopcli import __version__
 from koopcli.errors import ArtefactError
 from koopcli.io import artefacts as a
 from koopcli.io.store import write_file_atomic
-from koopcli.params import Params, dump, fingerprint
+from koopcli.models import MODELS
+from koopcli.params import Params, fingerprint
 from koopcli.report import SYSTEM_SECTIONS, ModelResults, SystemContext
 from koopcli.report import figures as figs
 from koopcli.report.document import Document
-from koopcli.report.summary import best_model_paragraph
-
-REQUIRED_METRICS = (
-    "horizons",
-    "confidence",
-    "interval",
-    "n_trajectories",
-    "n_lift",
-    "parameter_count",
-    "spectral_radius",
-    "n_eig_outside_unit_circle",
-    "fit_seconds",
-    "rollout_seconds_per_step",
-    "dt_model",
-    "phases",
-    "model_fingerprint",
-)
+from koopcli.report.summary import claim_sentence, pair_sentence
+from koopcli.stages.evaluate import TO_END
 
 
 def _code_version() -> str:
@@ -46,10 +32,7 @@ def _code_version() -> str:
     try:
         commit = subprocess.run(
             ["git", "describe", "--always", "--dirty"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
+            capture_output=True, text=True, timeout=5, check=True,
             cwd=Path(__file__).resolve().parent,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
@@ -67,167 +50,200 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
     return {name: np.asarray(table[name]) for name in table.dtype.names}
 
 
-def _load_model_results(data_dir: Path, data: a.TrajectorySet, model: str) -> ModelResults | str:
-    """The model's evaluation, or why it cannot be shown (missing, unreadable, stale)."""
-    system = str(data.attrs["system"])
-    metrics_file = a.metrics_path(data_dir, system, model)
-    if not metrics_file.is_file():
-        return f"not evaluated yet ({metrics_file} missing)"
+def _fmt(value: float | None, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}g}"
+
+
+def _cell(s: dict[str, Any]) -> str:
+    """``mean [ci]`` plus the seed range when there are several seeds."""
+    text = f"{_fmt(s['mean'])} [{_fmt(s['ci_low'])}, {_fmt(s['ci_high'])}]"
+    if s.get("seed_low") is not None and s.get("seed_high") is not None and (
+        s["seed_high"] != s["seed_low"]
+    ):
+        text += f" seeds {_fmt(s['seed_low'])}-{_fmt(s['seed_high'])}"
+    return text
+
+
+def _label(key: str) -> str:
+    return "up to each drop's end of task (first two-point contact)" if key == TO_END else (
+        f"h = {key[1:]} steps"
+    )
+
+
+def _load(params: Params, data_dir: Path, entry: str) -> SystemContext | str:
     try:
-        metrics = json.loads(metrics_file.read_text())
-        rollouts = a.read_eval(a.eval_path(data_dir, system, model), system, model)
-        per_step = _read_csv(a.plots_path(data_dir, system, model))
-        history = _read_csv(a.history_path(data_dir, system, model))
-    except (OSError, ValueError, ArtefactError) as exc:
-        return f"unreadable ({exc})"
-    missing = [key for key in REQUIRED_METRICS if key not in metrics]
-    if missing:
-        return f"unreadable ({metrics_file} lacks {', '.join(missing)}); rerun koop evaluate"
-    stale = (
-        rollouts.attrs["inputs"].get("trajectories") != data.fingerprint
-        or rollouts.attrs["inputs"].get("model") != metrics["model_fingerprint"]
-        or rollouts.x_pred.shape[0] != data.val.x.shape[0]
-    )
-    if stale:
-        return "stale (made from other data or another model); rerun koop evaluate"
-    return ModelResults(model, metrics, per_step, rollouts, history)
-
-
-def _model_tables(doc: Document, results: list[ModelResults]) -> None:
-    horizons = sorted({int(h) for r in results for h in r.metrics["horizons"]})
-    conf = results[0].metrics["confidence"]
-    rows = []
-    for r in results:
-        row: list[object] = [r.name]
-        for h in horizons:
-            v = r.metrics["horizons"].get(str(h))
-            row.append(
-                "n/a"
-                if v is None or v["nrmse"] is None
-                else f"{v['nrmse']:.4g} [{_fmt(v['ci_low'])}, {_fmt(v['ci_high'])}]"
-            )
-        rows.append(row)
-    doc.paragraph(
-        f"Normalised RMSE over prediction steps 1..h (each state divided by its training "
-        f"standard deviation, RMS over states and steps, then the mean over "
-        f"{results[0].metrics['n_trajectories']} validation trajectories), with the "
-        f"{conf:.0%} {results[0].metrics['interval']}."
-    )
-    doc.table(["model", *(f"h = {h}" for h in horizons)], rows)
-    doc.table(
-        [
-            "model",
-            "lifted dim",
-            "parameters",
-            "spectral radius",
-            "eigenvalues outside unit circle",
-            "fit time (s)",
-            "rollout (us/step)",
-            "model dt (s)",
-            "model fingerprint",
-        ],
-        [
-            [
-                r.name,
-                r.metrics["n_lift"],
-                r.metrics["parameter_count"],
-                f"{r.metrics['spectral_radius']:.6f}",
-                r.metrics["n_eig_outside_unit_circle"],
-                r.metrics["fit_seconds"],
-                1e6 * r.metrics["rollout_seconds_per_step"],
-                r.metrics["dt_model"],
-                r.metrics["model_fingerprint"],
-            ]
-            for r in results
-        ],
-    )
-
-
-def _fmt(value: float | None) -> str:
-    return "n/a" if value is None else f"{value:.4g}"
-
-
-def _system_section(doc: Document, params: Params, data_dir: Path, system: str) -> None:
-    doc.heading(f"System: {system}")
-    try:
-        data = a.read_trajectories(a.trajectories_path(data_dir, system), system)
+        data = a.read_trajectories(a.trajectories_path(data_dir, entry), entry)
     except ArtefactError as exc:
-        doc.paragraph(f"No trajectories: {exc}")
-        return
-    try:
-        rbf: a.RbfSets | None = a.read_rbf(a.rbf_path(data_dir, system), system)
-    except ArtefactError:
-        rbf = None
+        return f"no trajectories: {exc}"
+    rbf = {}
+    for model in params.top.rbf_models:
+        try:
+            rbf[model] = a.read_rbf(a.rbf_path(data_dir, entry, model), entry, model)
+        except ArtefactError:
+            pass
+    metrics_file = a.metrics_path(data_dir, entry)
     results: list[ModelResults] = []
-    missing: list[tuple[str, str]] = []
-    for model in params.models:
-        loaded = _load_model_results(data_dir, data, model)
-        if isinstance(loaded, str):
-            missing.append((model, loaded))
-        else:
-            results.append(loaded)
-    ctx = SystemContext(system=system, data=data, rbf=rbf, results=results, params=params)
-    SYSTEM_SECTIONS[system](doc, ctx)
-    if missing:
-        doc.table(["missing model", "why"], missing)
-    if not results:
-        doc.paragraph("No evaluated models for this system yet.")
-        return
-    doc.heading("Prediction error", 3)
-    dt_model = results[0].metrics["dt_model"]
-    curves = {
-        r.name: {
-            "mean": r.per_step["nrmse_mean"],
-            "low": r.per_step["nrmse_ci_low"],
-            "high": r.per_step["nrmse_ci_high"],
-        }
-        for r in results
-        if "nrmse_mean" in r.per_step
-    }
-    if curves:
-        doc.figure(
-            figs.error_vs_step(curves, dt_model, results[0].metrics["confidence"], system),
-            f"{system}: normalised error vs prediction time for every model, mean over "
-            "validation trajectories with the confidence band (Fig. 7 style).",
-        )
-    _model_tables(doc, results)
-    doc.paragraph(best_model_paragraph(results_as_dicts(results)))
-    phases = {r.name: {k: v["nrmse"] for k, v in r.metrics["phases"].items()} for r in results}
-    if any(phases.values()):
-        doc.heading("Error by phase", 3)
-        names = sorted({p for v in phases.values() for p in v})
-        doc.table(["model", *names], [[m, *(v.get(p) for p in names)] for m, v in phases.items()])
-        doc.figure(
-            figs.phase_bars(phases, f"{system}: error by phase"),
-            f"{system}: normalised RMS error over the samples of each phase.",
-        )
-    doc.heading("Spectra", 3)
-    doc.figure(
-        figs.eigenvalues({r.name: r.rollouts.eigenvalues for r in results}, system),
-        f"{system}: eigenvalues of each model's K against the unit circle.",
+    summary: dict[str, Any] = {}
+    t = data.val.t[:: params.stride(entry)]
+    if metrics_file.is_file():
+        try:
+            summary = json.loads(metrics_file.read_text())
+            ev = a.read_eval(a.eval_path(data_dir, entry), entry)
+        except (OSError, ValueError, ArtefactError) as exc:
+            return f"evaluation unreadable ({exc}); rerun koop evaluate --system {entry}"
+        if ev.attrs["inputs"].get("trajectories") != data.fingerprint:
+            return f"evaluation is stale (other data); rerun koop evaluate --system {entry}"
+        t = ev.t
+        for model, block in summary.get("models", {}).items():
+            node = ev.models.get(model, {})
+            eig = None
+            if "eig_real" in node:
+                eig = node["eig_real"] + 1j * node["eig_imag"]
+            results.append(ModelResults(
+                model, block, _read_csv(a.plots_path(data_dir, entry, model)),
+                np.asarray(node.get("x_pred"), dtype=np.float64), eig,
+                _read_csv(a.history_path(data_dir, entry, model)),
+            ))
+    return SystemContext(entry, params.module(entry), data, rbf, results, summary, t, params)
+
+
+def _headline(doc: Document, ctx: SystemContext) -> None:
+    s = ctx.summary
+    keys = s["horizons"]
+    pose = s["pose_states"]
+    units = ctx.results[0].metrics["pose_units"]
+    doc.paragraph(
+        f"Pose ({', '.join(pose)}) normalised RMS error over prediction steps 1..h, each state "
+        f"divided by its training standard deviation, stopping at each drop's end of task "
+        f"(steps {s['eval_end_steps']['min']}-{s['eval_end_steps']['max']}, median "
+        f"{s['eval_end_steps']['median']:g}, model step {s['dt_model'] * 1e3:g} ms); mean "
+        f"over {s['n_val']} validation drops with its {s['confidence']:.0%} Student-t interval "
+        "over drops and, for models trained with several seeds, the range of the per-seed "
+        "means."
     )
-    histories = {r.name: r.history for r in results if r.history}
-    if histories:
-        doc.figure(
-            figs.training_history(histories, f"{system}: training"),
-            f"{system}: per-epoch multi-step training and validation loss.",
+    rows = []
+    for r in ctx.results:
+        m = r.metrics
+        rows.append([r.name, m["role"], m.get("n_lift") or "-", m["n_members"],
+                     *(_cell(m["pose_nrmse"][k]) for k in keys)])
+    doc.table(["model", "role", "lifted dim", "seeds", *(_label(k) for k in keys)], rows)
+    doc.paragraph(
+        "Pose RMS error in physical units up to each drop's end of task, and the full-state "
+        "normalised RMSE (velocities included) as a secondary figure."
+    )
+    doc.table(
+        ["model", *(f"{p} ({units[p]})" for p in pose), f"full state, {_label(TO_END)}"],
+        [[r.name, *(_cell(r.metrics["pose_rmse"][p]) for p in pose),
+          _cell(r.metrics["nrmse"][TO_END])] for r in ctx.results],
+    )
+
+
+def _comparisons(doc: Document, ctx: SystemContext) -> None:
+    comps = ctx.summary["comparisons"]
+    names = [r.name for r in ctx.results]
+    koopman = [n for n in names if MODELS[n].role == "koopman"]
+    doc.heading("Paired differences (same drops)", 3)
+    doc.paragraph(
+        "Each row: the mean over drops of (error of a - error of b), per-drop errors averaged "
+        "over seeds first, with its paired Student-t and bootstrap intervals. A pair is "
+        "separated only if both intervals exclude 0 and every seed pair agrees on the sign."
+    )
+    rows = []
+    for rec in comps[TO_END]:
+        rows.append([rec["model_a"], rec["model_b"], _fmt(rec["mean"]),
+                     f"[{_fmt(rec['t_low'])}, {_fmt(rec['t_high'])}]",
+                     f"[{_fmt(rec['boot_low'])}, {_fmt(rec['boot_high'])}]",
+                     _verdict(rec)])
+    doc.table(["a", "b", f"mean a - b, {_label(TO_END)}", "t interval", "bootstrap",
+               "verdict"], rows)
+    if all(n in names for n in ("combined", "dkn", "rbf")):
+        for key in ctx.summary["horizons"]:
+            doc.paragraph(claim_sentence(comps[key], _label(key)))
+    yard = [n for n in names if MODELS[n].role == "yardstick"]
+    for key in ctx.summary["horizons"]:
+        text = pair_sentence(comps[key], koopman + yard, _label(key))
+        if text:
+            doc.paragraph(text)
+
+
+def _verdict(rec: dict[str, Any]) -> str:
+    if not rec["separated"]:
+        return "not separated"
+    sign = "<" if rec["mean"] < 0 else ">"
+    return f"{rec['model_a']} {sign} {rec['model_b']}"
+
+
+def _phases(doc: Document, ctx: SystemContext) -> None:
+    phases = {r.name: {k: v["nrmse"] for k, v in r.metrics["phases"].items()}
+              for r in ctx.results}
+    names = sorted({p for v in phases.values() for p in v})
+    if not names:
+        return
+    doc.heading("Error by phase (full state, normalised)", 3)
+    doc.table(["model", *names], [[m, *(_fmt(v.get(p)) for p in names)]
+                                  for m, v in phases.items()])
+    if "free_flight" in names and "freeze" in phases:
+        ref = phases["freeze"].get("free_flight")
+        worse = [m for m, v in phases.items() if MODELS[m].role == "koopman"
+                 and ref is not None and (v.get("free_flight") or np.inf) >= ref]
+        doc.paragraph(
+            "Over free-flight samples every Koopman model is below freeze at x0."
+            if not worse else
+            f"Over free-flight samples these Koopman models are not below freeze at x0 "
+            f"({_fmt(ref)}): {', '.join(worse)}."
         )
 
 
-def results_as_dicts(results: list[ModelResults]) -> dict[str, dict[str, Any]]:
-    return {r.name: r.metrics for r in results}
+def _entry_section(doc: Document, ctx: SystemContext) -> None:
+    section = SYSTEM_SECTIONS.get(ctx.module)
+    if section is not None:
+        section(doc, ctx)
+    if not ctx.results:
+        doc.paragraph("No evaluated models for this entry yet.")
+        return
+    doc.heading("Prediction error (Fig. 7)", 3)
+    s = ctx.summary
+    units = ctx.results[0].metrics["pose_units"]
+    panels = [(f"err_{p}", f"{p} error ({units[p]})") for p in s["pose_states"]]
+    panels.append(("pose_nrmse", "pose normalised RMS (-)"))
+    doc.figure(
+        figs.pose_error_curves({r.name: r.curves for r in ctx.results}, panels, s["dt_model"],
+                               s["confidence"], ctx.entry),
+        f"{ctx.entry}: pose error per prediction step in physical units and its normalised "
+        "RMS, mean over the drops still before their end of task (first two-point contact), "
+        "with the confidence band; yardsticks dashed (Fig. 7).",
+    )
+    _headline(doc, ctx)
+    _comparisons(doc, ctx)
+    _phases(doc, ctx)
+    spectra = {r.name: r.eigenvalues for r in ctx.results
+               if r.eigenvalues is not None and MODELS[r.name].role == "koopman"}
+    if spectra:
+        doc.heading("Spectra", 3)
+        doc.figure(figs.eigenvalues(spectra, ctx.entry),
+                   f"{ctx.entry}: eigenvalues of each model's K (first seed) and the unit circle.")
+    histories = {r.name: r.history for r in ctx.results if r.history.get("epoch") is not None
+                 and r.history["epoch"].size}
+    if histories:
+        doc.figure(figs.training_history(histories, f"{ctx.entry}: training"),
+                   f"{ctx.entry}: per-epoch multi-step training and validation loss.")
 
 
 def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
     doc = Document("koop study report: Koopman models of contact-rich dynamics")
-    params_hash = fingerprint(dump(params))
-    stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     doc.paragraph(
-        f"Made by {_code_version()} from params hash {params_hash} on {stamp}. "
-        f"Systems: {', '.join(params.systems)}; models: {', '.join(params.models)}."
+        f"Made by {_code_version()} from params hash {fingerprint(params.dump())}. Entries: "
+        f"{', '.join(f'{k} ({v})' for k, v in params.systems.items())}; models: "
+        + "; ".join(f"{n} ({MODELS[n].role}: {MODELS[n].description})"
+                    for n in params.all_models) + "."
     )
-    for system in params.systems:
-        _system_section(doc, params, data_dir, system)
+    for entry in params.systems:
+        doc.heading(f"Study entry: {entry} (system {params.module(entry)})")
+        loaded = _load(params, data_dir, entry)
+        if isinstance(loaded, str):
+            doc.paragraph(loaded)
+            continue
+        _entry_section(doc, loaded)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_file_atomic(html_path, doc.to_html())
     write_file_atomic(md_path, doc.to_markdown())

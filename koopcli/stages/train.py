@@ -1,4 +1,9 @@
-"""Stage ``train``: fit one model family on a system's training trajectories."""
+"""Stage ``train``: fit one model family on a study entry's training trajectories.
+
+A model fits one member per replicate: per replicate of its RBF set when it lifts with one,
+else per its own ``replicates`` (deep models), else once. Only the task windows of the
+trajectories are used (``task_end``).
+"""
 
 from __future__ import annotations
 
@@ -12,9 +17,16 @@ from typing import Any
 import numpy as np
 
 from koopcli.errors import KoopError
-from koopcli.io.artefacts import read_rbf, read_trajectories, require_fresh, write_model
+from koopcli.io.artefacts import (
+    build_system,
+    read_rbf,
+    read_trajectories,
+    require_fresh,
+    write_model,
+    write_timing,
+)
 from koopcli.io.store import write_file_atomic
-from koopcli.models import FitContext, get_model
+from koopcli.models import FitContext, TrainingSet, get_model
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import progress_bar, say
 from koopcli.seeding import int_seed_for
@@ -27,88 +39,109 @@ def resolve_device(requested: str) -> str:
     import torch
 
     if requested == "cuda" and not torch.cuda.is_available():
-        raise KoopError("train.device: cuda requested but torch sees no GPU; use auto or cpu")
+        raise KoopError("device: cuda requested but torch sees no GPU; use auto or cpu")
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def history_csv(history: dict[str, list[float]]) -> str:
-    """Per-epoch columns as CSV text (empty string when there is no history)."""
-    if not history:
-        return ""
-    columns = list(history)
+def history_csv(histories: list[dict[str, list[float]]]) -> str:
+    """Per-epoch columns of every member as CSV text (a ``member`` column first)."""
+    rows = [(i, h) for i, h in enumerate(histories) if h]
+    if not rows:
+        return "member,epoch\n"
+    columns = list(rows[0][1])
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(columns)
-    for row in zip(*(history[c] for c in columns), strict=True):
-        writer.writerow([f"{v:.8g}" if isinstance(v, float) else v for v in row])
+    writer.writerow(["member", *columns])
+    for member, history in rows:
+        for row in zip(*(history[c] for c in columns), strict=True):
+            writer.writerow(
+                [member, *(f"{v:.8g}" if isinstance(v, float) else v for v in row)]
+            )
     return buf.getvalue()
 
 
 def run(
     params: Params,
-    system: str,
+    entry: str,
     model: str,
     trajectories: Path,
-    rbf: Path,
+    rbf: Path | None,
     out: Path,
     history_out: Path | None = None,
+    timing: Path | None = None,
 ) -> dict[str, Any]:
     spec = get_model(model)
-    config = params.model_config_for(system, model)
-    stride = params.training(system).stride
-    data = read_trajectories(trajectories, system)
-    features = None
-    inputs = {"trajectories": data.fingerprint}
-    if spec.rbf_set is not None:
-        centres = read_rbf(rbf, system)
-        require_fresh(
-            str(rbf), str(trajectories), centres.attrs["inputs"]["trajectories"], data.fingerprint
-        )
-        features = centres.get(spec.rbf_set)
-        inputs["rbf"] = centres.fingerprint
-    train = data.train.strided(stride).x
-    if train.shape[1] < 2:
-        raise KoopError(
-            f"train.{system}.stride={stride} leaves fewer than 2 samples per trajectory"
-        )
-    device = resolve_device(params.train.device) if spec.uses_torch else "cpu"
-    fp = fingerprint("train", system, model, params.seed, stride, dump(config), inputs)
-    workdir = out.with_name(f".{out.name}.checkpoint")
+    config = params.model_config_for(entry, model)
+    stride = params.stride(entry)
+    data = read_trajectories(trajectories, entry)
+    inputs: dict[str, str] = {"trajectories": data.fingerprint}
+    rbf_members: list[Any] = [None]
+    if spec.uses_rbf:
+        if rbf is None:
+            raise KoopError(f"--rbf: {model!r} lifts with an RBF set; give its path")
+        rbf_set = read_rbf(rbf, entry, model)
+        require_fresh(str(rbf), str(trajectories), rbf_set.attrs["inputs"]["trajectories"],
+                      data.fingerprint)
+        rbf_members = list(rbf_set.members)
+        inputs["rbf"] = rbf_set.fingerprint
+    replicates = len(rbf_members) if spec.uses_rbf else int(getattr(config, "replicates", 1))
+    split = data.train.strided(stride)
+    if split.x.shape[1] < 2:
+        raise KoopError(f"train.{entry}.stride={stride} leaves fewer than 2 samples per "
+                        f"trajectory")
+    sim = build_system(data)
+    train = TrainingSet(split.x, split.length(), sim.focus_mask(split.x, split.per_sample))
+    if train.n_pairs() == 0:
+        raise KoopError(f"train.{entry}.stride={stride} leaves no consecutive pairs inside the "
+                        f"task windows; lower it")
+    device = resolve_device(config.device) if spec.deep else "cpu"
+    fp = fingerprint("train", entry, model, params.seed, stride, dump(config), inputs)
     estimator = spec.estimator(config)
-    say(
-        f"train {model} on {system}: {train.shape[0]} trajectories x {train.shape[1]} steps"
-        f" (stride {stride}), device {device}"
-    )
+    say(f"train {model} on {entry}: {split.x.shape[0]} trajectories, {train.n_pairs()} pairs "
+        f"in the task windows (stride {stride}), {replicates} member(s), device {device}")
+    members, histories, infos, timings = [], [], [], []
     started = time.perf_counter()
-    with progress_bar(f"train {system}/{model}", total=1) as advance:
-        context = FitContext(
-            seed=int_seed_for(params.seed, "train", system, model),
-            rbf=features,
-            progress=advance.set,
-            workdir=workdir if spec.uses_torch else None,
-            device=device,
-            fingerprint=fp,
-            params_path=f"train.{system}.{model}",
-        )
-        result = estimator.fit(train, context)
-        advance.set(1, 1)
+    workdir = out.with_name(f".{out.name}.checkpoint")
+    with progress_bar(f"train {entry}/{model}", total=replicates) as advance:
+        for r in range(replicates):
+            context = FitContext(
+                seed=int_seed_for(params.seed, "train", entry, model, str(r)),
+                rbf=rbf_members[r] if spec.uses_rbf else None,
+                workdir=workdir / f"member{r}" if spec.deep else None,
+                device=device,
+                fingerprint=f"{fp}-{r}",
+                params_path=f"train.{entry}.{model}",
+            )
+            try:
+                result = estimator.fit(train, context)
+            except ValueError as exc:
+                raise KoopError(f"train.{entry}.{model}: {exc}") from None
+            members.append(result.model)
+            histories.append(result.history)
+            infos.append({k: v for k, v in result.info.items()
+                          if isinstance(v, int | float | str | bool)})
+            timings.append(result.timing)
+            advance(1)
     fit_seconds = time.perf_counter() - started
-    fitted = result.model
-    radius = float(np.max(np.abs(fitted.spectrum()))) if fitted.n_lift else 0.0
+    radii = [float(np.max(np.abs(s))) if (s := m.spectrum()) is not None and s.size else None
+             for m in members]
     attrs = {
-        "system": system,
+        "entry": entry,
         "model": model,
         "stride": stride,
         "dt_model": float(data.attrs["dt"]) * stride,
         "params": dump(config),
-        "fit_seconds": fit_seconds,
-        "spectral_radius": radius,
-        "fit_info": {k: v for k, v in result.info.items() if isinstance(v, int | float | str)},
+        "spectral_radius": radii,
+        "fit_info": infos,
         "inputs": inputs,
         "fingerprint": fp,
     }
-    write_model(out, fitted, attrs)
+    write_model(out, members, attrs)
     if history_out is not None:
-        write_file_atomic(history_out, history_csv(result.history) or "epoch\n")
+        write_file_atomic(history_out, history_csv(histories))
+    if timing is not None:
+        write_timing(timing, {"stage": f"train@{entry}-{model}", "fit_seconds": fit_seconds,
+                              "device": device, "members": timings})
     shutil.rmtree(workdir, ignore_errors=True)
-    return {"n_lift": fitted.n_lift, "spectral_radius": radius, "fit_seconds": fit_seconds}
+    return {"n_lift": members[0].n_lift, "members": len(members), "spectral_radius": radii,
+            "fit_seconds": fit_seconds}

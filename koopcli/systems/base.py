@@ -20,6 +20,16 @@ ProgressCallback = Callable[[int], None]
 """Called with the number of trajectories just finished."""
 
 
+@dataclass(frozen=True)
+class ReportedState:
+    """A state shown in physical units in the report: index, display unit and scale."""
+
+    index: int
+    unit: str
+    scale: float
+    """Multiplies the SI value into the display unit (1e3 for m -> mm)."""
+
+
 class SimulationConfig(BaseModel):
     """Sampling settings shared by every system (``simulate.<system>`` in params.yaml)."""
 
@@ -90,9 +100,33 @@ class System(ABC):
     ) -> SimulationResult:
         """Integrate each row of ``x0`` (n_traj, n_state) and sample it at ``t`` (s)."""
 
+    pose: ClassVar[tuple[ReportedState, ...]] = ()
+    """The states whose error the study reports in physical units (the pose of a body)."""
+
+    def reported_pose(self) -> tuple[ReportedState, ...]:
+        """``pose``, or every state in its SI unit when the system names none."""
+        return self.pose or tuple(
+            ReportedState(j, unit, 1.0) for j, unit in enumerate(self.state_units)
+        )
+
     def attrs(self) -> dict[str, Any]:
         """Extra JSON-plain attributes stored with the trajectories (geometry etc.)."""
         return {}
+
+    def task_windows(self, result: SimulationResult) -> dict[str, np.ndarray]:
+        """Per-trajectory windows of the study's task, sample indices (n_traj,) int64.
+
+        ``task_end``: last sample models train on; ``eval_end``: last sample the headline
+        error is scored on; ``left_domain``: bool, the trajectory left the study's domain
+        (its window ends where it did). Default: the whole trajectory.
+        """
+        n_traj, n_steps = result.x.shape[:2]
+        end = np.full(n_traj, n_steps - 1, dtype=np.int64)
+        return {"task_end": end, "eval_end": end.copy(), "left_domain": np.zeros(n_traj, bool)}
+
+    def focus_mask(self, x: np.ndarray, per_sample: dict[str, np.ndarray]) -> np.ndarray:
+        """(n_traj, n_steps) bool: samples where the dynamics switch (contact placement)."""
+        return np.zeros(x.shape[:2], dtype=bool)
 
     def phase_masks(
         self, x: np.ndarray, per_sample: dict[str, np.ndarray]
@@ -106,6 +140,7 @@ class System(ABC):
         x_pred: np.ndarray,
         x_true: np.ndarray,
         per_trajectory: dict[str, np.ndarray],
+        dt: float,
     ) -> dict[str, Any]:
         """System-specific task metrics of predicted vs true trajectories (JSON-plain)."""
         return {}

@@ -6,8 +6,8 @@ import math
 
 from numba import njit
 
-from koopcli.systems.peg_contact import _clearance
-from koopcli.systems.peg_geometry import G_L, G_W, P_G
+from koopcli.systems.peg.contact import _clearance
+from koopcli.systems.peg.geometry import G_L, G_W, P_G
 
 
 @njit(cache=True)

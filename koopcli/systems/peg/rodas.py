@@ -15,8 +15,10 @@ Step-size rules, besides the error estimate:
 * out of contact, a step ends on or before the next output time, so it never exceeds
   the output interval and output intervals stay aligned for the ballistic shortcut;
 * in contact, a step may span several output times (which are filled from the dense
-  output) but moves no point of the peg further than 5% of the smaller rounding
-  radius, so no corner can skip across a rounded edge between force evaluations.
+  output) but moves no point of the peg further than 5% of the shortest length over
+  which a contact force turns or fades (:func:`_feature_length`), so no corner can
+  skip across a rounded edge, nor a contact across a side's fade, between force
+  evaluations.
 """
 
 from __future__ import annotations
@@ -26,10 +28,10 @@ import math
 import numpy as np
 from numba import njit
 
-from koopcli.systems.peg_contact import _rhs
-from koopcli.systems.peg_flight import _ballistic, _free_for
-from koopcli.systems.peg_geometry import G_L, G_RA, G_RC, G_W
-from koopcli.systems.peg_jacobian import _rhs_jac
+from koopcli.systems.peg.contact import _rhs
+from koopcli.systems.peg.flight import _ballistic, _free_for
+from koopcli.systems.peg.geometry import G_FADE, G_L, G_RA, G_RC, G_W
+from koopcli.systems.peg.jacobian import _rhs_jac
 
 _GAMMA = 0.25
 _A21 = 1.544
@@ -80,9 +82,27 @@ _FAC_MAX = 5.0
 # the order; a step this short is taken whatever its error estimate.
 _H_MIN = 1e-13
 # Longest step, in output intervals, and largest move of a peg point per step in
-# contact, as a fraction of the smaller rounding radius.
+# contact, as a fraction of _feature_length.
 _H_MAX_INTERVALS = 50.0
 _MOVE_FRACTION = 0.05
+
+
+@njit(cache=True)
+def _feature_length(g):
+    """Shortest length over which a contact force turns or fades, m.
+
+    A corner crossing a rounded edge of radius ``r`` sees its normal turn over an arc
+    of length ~``r``; a disc sliding along a peg side sees its weight fade over
+    ``side_fade``. Those are what a step must not jump across unseen. A sharp ``A``
+    (``radius_a = 0``) has no such length: its normal jumps across the bisector
+    whatever the step, and the error estimate shortens the step over the jump as over
+    the damper's switch-on. So ``radius_a`` counts only when positive (``radius_c`` and
+    ``side_fade`` are always positive).
+    """
+    length = min(g[G_RC], g[G_FADE])
+    if g[G_RA] > 0.0:
+        length = min(length, g[G_RA])
+    return length
 
 
 @njit(cache=True)
@@ -169,7 +189,7 @@ def _rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
     dt0 = t[1] - t[0]
     h = dt0
     h_cap = _H_MAX_INTERVALS * dt0
-    move = _MOVE_FRACTION * min(g[G_RA], g[G_RC])
+    move = _MOVE_FRACTION * _feature_length(g)
     half_diagonal = 0.5 * math.sqrt(g[G_W] * g[G_W] + g[G_L] * g[G_L])
     err_old = 1e-4
     n_rhs = 0

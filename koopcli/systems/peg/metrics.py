@@ -2,11 +2,11 @@
 
 They take states of any origin, simulated or predicted by a Koopman model, as arrays
 whose last axis is ``(x, y, theta, xdot, ydot, thetadot)`` (m, m, rad, m/s, m/s,
-rad/s), and the :class:`~koopcli.systems.peg_geometry.PegGeometry` they live in.
+rad/s), and the :class:`~koopcli.systems.peg.geometry.PegGeometry` they live in.
 
 Contact labels (int8): 0 no contact; 1 a single peg corner on the chamfer face AC;
-2 a single contact at a rounded C, by a peg corner (or the side within half a rounding
-radius of one); 3 anything else: the top surface, rounded A, hole wall or bottom, a
+2 a single contact at a rounded C, by a peg corner (or the side within half the geometry's
+``side_fade`` of one); 3 anything else: the top surface, A, hole wall or bottom, a
 rounded C pressing into the middle of a peg side, or two or more contact points. A state
 with a non-finite pose (a diverged prediction) gets label 0, no two-point contact and
 NaN penetration.
@@ -16,14 +16,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from koopcli.systems.peg_contact import (
+from koopcli.systems.peg.contact import (
     _energy_batch,
     _inserted_batch,
     _rhs_batch,
     _sample_info_batch,
     _sd_batch,
 )
-from koopcli.systems.peg_geometry import PegGeometry, PegPhysics
+from koopcli.systems.peg.geometry import PegGeometry, PegPhysics
 
 
 def _flat_states(x: np.ndarray) -> tuple[np.ndarray, tuple[int, ...]]:

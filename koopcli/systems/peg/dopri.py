@@ -2,7 +2,7 @@
 
 Explicit, so during impacts and sustained wedging its step is bounded by the friction
 regularisation's stiffness (``mu N / (v_eps m_eff)`` up to ~1e6/s); see
-``benchmarks/bench_peg.py`` for how it compares with :mod:`peg_rodas`.
+``benchmarks/bench_peg.py`` for how it compares with :mod:`rodas`.
 """
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import math
 import numpy as np
 from numba import njit
 
-from koopcli.systems.peg_contact import _rhs
-from koopcli.systems.peg_flight import _ballistic, _free_for
+from koopcli.systems.peg.contact import _rhs
+from koopcli.systems.peg.flight import _ballistic, _free_for
 
 # Tableau: Hairer, Norsett & Wanner, Solving ODEs I, Table II.5.2.
 _A21 = 1.0 / 5.0

@@ -3,9 +3,9 @@
 A rigid rectangular peg is dropped close to upright onto one of the two 50-degree
 chamfers of a hole and bounces, slides and falls in (or not) under viscoelastic
 contact with regularised Coulomb friction. Geometry conventions are in
-:mod:`koopcli.systems.peg_geometry`, the contact model in
-:mod:`koopcli.systems.peg_contact`, the integrators in
-:mod:`koopcli.systems.peg_integrate`.
+:mod:`koopcli.systems.peg.geometry`, the contact model in
+:mod:`koopcli.systems.peg.contact`, the integrators in
+:mod:`koopcli.systems.peg.integrate`.
 """
 
 from __future__ import annotations
@@ -18,19 +18,21 @@ from pydantic import Field, field_validator, model_validator
 
 from koopcli.systems.base import (
     ProgressCallback,
+    ReportedState,
     SimulationConfig,
     SimulationResult,
     System,
 )
-from koopcli.systems.peg_contact import _clearance
-from koopcli.systems.peg_geometry import (
+from koopcli.systems.peg import task as peg_task
+from koopcli.systems.peg.contact import _clearance
+from koopcli.systems.peg.geometry import (
     ContactModel,
     PegGeometry,
     PegPhysics,
     chamfer_outline,
 )
-from koopcli.systems.peg_integrate import integrate_fast, integrate_reference
-from koopcli.systems.peg_metrics import (
+from koopcli.systems.peg.integrate import integrate_fast, integrate_reference
+from koopcli.systems.peg.metrics import (
     contact_labels,
     first_two_point_depth,
     is_inserted,
@@ -40,7 +42,7 @@ from koopcli.systems.peg_metrics import (
     state_derivative,
     two_point_contact,
 )
-from koopcli.systems.peg_outcomes import contact_phases, insertion_outcomes
+from koopcli.systems.peg.outcomes import contact_phases
 
 __all__ = [
     "Peg",
@@ -101,7 +103,16 @@ class PegConfig(SimulationConfig):
         50.0, gt=0, lt=90, description="chamfer angle measured from the horizontal, deg"
     )
     radius_c: float = Field(1e-3, gt=0, description="rounding radius of the hole edge C, m")
-    radius_a: float = Field(1e-3, gt=0, description="rounding radius of the chamfer top A, m")
+    radius_a: float = Field(
+        1e-3, ge=0, description="rounding radius of the chamfer top A, m (0: a sharp A)"
+    )
+    side_fade: float = Field(
+        2e-4,
+        gt=0,
+        description="distance from a peg corner over which a rounded edge pressing into a "
+        "peg side fades out (the corner's own contact takes over), m; a rigid C at depth "
+        "d meets the corner about sqrt(2 radius_c d) = 0.05-0.3 mm from it",
+    )
     hole_depth: float = Field(0.04, gt=0, description="hole bottom below the top surface, m")
 
     stiffness: float = Field(1e6, gt=0, description="contact stiffness k, N/m")
@@ -135,6 +146,27 @@ class PegConfig(SimulationConfig):
     xdot_range: Range = Field((0.0, 0.0), description="initial horizontal velocity range, m/s")
     ydot_range: Range = Field((0.0, 0.0), description="initial vertical velocity range, m/s")
     thetadot_range: Range = Field((0.0, 0.0), description="initial tilt rate range, rad/s")
+
+    # The study's task (peg_task): the paper's regime by default.
+    settle_after_two_point: float | None = Field(
+        0.005,
+        ge=0,
+        description="the task window ends this long after the first two-point contact, s "
+        "(the outcome is read there); null: the whole drop is the task and is scored",
+    )
+    domain_tilt_max_deg: float | None = Field(
+        20.0,
+        gt=0,
+        lt=90,
+        description="a drop whose tilt exceeds this leaves the study's domain (small tilts, "
+        "paper sec. V-A): its window ends there and it is counted; null: no limit, deg",
+    )
+    wedge_slide_max: float = Field(
+        5e-4,
+        gt=0,
+        description="a peg that moves down less than this in the settle after its first "
+        "two-point contact is wedged, m",
+    )
 
     @field_validator(
         "drop_height", "landing_fraction", "xdot_range", "ydot_range", "thetadot_range"
@@ -174,10 +206,11 @@ class PegConfig(SimulationConfig):
                 f"hole_depth={self.hole_depth} m leaves no hole wall below the chamfer "
                 f"(which ends {geo.chamfer_depth + t_c:.4g} m down); raise hole_depth"
             )
-        if max(self.radius_a, self.radius_c) > 0.25 * self.peg_width:
+        shorter_side = min(self.peg_width, self.peg_length)
+        if self.side_fade > 0.25 * shorter_side:
             raise ValueError(
-                f"radius_a={self.radius_a} m / radius_c={self.radius_c} m exceed a quarter of "
-                f"peg_width={self.peg_width} m; the contact fade-out needs room on the peg side"
+                f"side_fade={self.side_fade} m exceeds a quarter of the peg's shorter side "
+                f"({shorter_side} m); the fades at both ends of a side need room between them"
             )
         return self
 
@@ -205,6 +238,7 @@ def geometry_from_config(config: PegConfig) -> PegGeometry:
         radius_a=config.radius_a,
         radius_c=config.radius_c,
         hole_depth=config.hole_depth,
+        side_fade=config.side_fade,
     )
 
 
@@ -229,6 +263,11 @@ class Peg(System):
     state_names: ClassVar[tuple[str, ...]] = ("x", "y", "theta", "xdot", "ydot", "thetadot")
     state_units: ClassVar[tuple[str, ...]] = ("m", "m", "rad", "m/s", "m/s", "rad/s")
     Config: ClassVar[type[SimulationConfig]] = PegConfig
+    pose: ClassVar[tuple[ReportedState, ...]] = (
+        ReportedState(0, "mm", 1e3),
+        ReportedState(1, "mm", 1e3),
+        ReportedState(2, "deg", 180.0 / math.pi),
+    )
 
     config: PegConfig
 
@@ -335,16 +374,44 @@ class Peg(System):
             contact = contact_labels(self.geometry, x)
         return contact_phases(contact)
 
+    def settle_samples(self, dt: float) -> int | None:
+        """The settle after the first two-point contact in samples of ``dt``, s."""
+        settle = self.config.settle_after_two_point
+        return None if settle is None else int(math.ceil(settle / dt - 1e-9))
+
+    def task_windows(self, result: SimulationResult) -> dict[str, np.ndarray]:
+        """Windows of the paper's regime (``peg_task``): up to the first two-point contact
+        plus the settle, cut where the tilt leaves the domain."""
+        tilt = self.config.domain_tilt_max_deg
+        return peg_task.task_windows(
+            self.geometry,
+            result.x,
+            self.settle_samples(float(result.t[1] - result.t[0])),
+            None if tilt is None else math.radians(tilt),
+        )
+
+    def focus_mask(self, x: np.ndarray, per_sample: dict[str, np.ndarray]) -> np.ndarray:
+        """Samples in contact (any contact label)."""
+        contact = per_sample.get("contact")
+        return (contact if contact is not None else contact_labels(self.geometry, x)) > 0
+
     def outcome_metrics(
-        self, x_pred: np.ndarray, x_true: np.ndarray, per_trajectory: dict[str, np.ndarray]
+        self,
+        x_pred: np.ndarray,
+        x_true: np.ndarray,
+        per_trajectory: dict[str, np.ndarray],
+        dt: float,
     ) -> dict[str, Any]:
-        """Insertion depth and inserted/not detected in the predicted states, vs truth."""
-        true_depth = per_trajectory.get("insertion_depth")
-        true_inserted = per_trajectory.get("inserted")
-        if true_depth is None or true_inserted is None:
-            true_depth = first_two_point_depth(self.geometry, x_true)
-            true_inserted = is_inserted(self.geometry, x_true)
-        return insertion_outcomes(self.geometry, x_pred, true_depth, true_inserted)
+        """Inserted / wedged / not inserted read off predicted and true states, the depth
+        at the first two-point contact, the confusion table and the base rate."""
+        settle = self.settle_samples(dt) or 0
+        end = per_trajectory.get("task_end")
+        if end is None:
+            end = np.full(x_true.shape[0], x_true.shape[1] - 1)
+        end = np.minimum(end, x_true.shape[1] - 1)
+        return peg_task.outcome_metrics(
+            self.geometry, x_pred, x_true, end, settle, self.config.wedge_slide_max
+        )
 
     def attrs(self) -> dict[str, Any]:
         """Geometry, physics and integrator as plain JSON (floats, strings, lists)."""

@@ -1,7 +1,7 @@
 """Integration of many peg drops: the compiled fast path and the scipy reference path.
 
 Fast path: one drop per numba thread (``prange``), each with its own adaptive
-Rosenbrock integrator (:mod:`peg_rodas`; Dormand-Prince, :mod:`peg_dopri`, is kept for
+Rosenbrock integrator (:mod:`rodas`; Dormand-Prince, :mod:`dopri`, is kept for
 comparison). Two safeguards shared by both:
 
 * out of contact no step is longer than the output interval (RODAS, in contact, bounds
@@ -16,9 +16,9 @@ overflow after a long free flight, where the Jacobian's position columns vanish)
 the step capped at the output interval.
 
 All kernels are compiled with ``cache=True``. numba's cache does not see edits to a
-callee in another module: after changing ``peg_contact``, ``peg_jacobian``,
-``peg_flight``, ``peg_rodas`` or ``peg_dopri``, delete
-``koopcli/systems/__pycache__/*.nb[ic]`` or the old kernels keep running.
+callee in another module: after changing ``contact``, ``jacobian``,
+``flight``, ``rodas`` or ``dopri``, delete
+``koopcli/systems/peg/__pycache__/*.nb[ic]`` or the old kernels keep running.
 """
 
 from __future__ import annotations
@@ -30,10 +30,10 @@ import numpy as np
 from numba import get_num_threads, njit, prange
 from scipy.integrate import solve_ivp
 
-from koopcli.systems.peg_contact import _rhs
-from koopcli.systems.peg_dopri import _dopri_one
-from koopcli.systems.peg_jacobian import _rhs_jac
-from koopcli.systems.peg_rodas import _rodas_one
+from koopcli.systems.peg.contact import _rhs
+from koopcli.systems.peg.dopri import _dopri_one
+from koopcli.systems.peg.jacobian import _rhs_jac
+from koopcli.systems.peg.rodas import _rodas_one
 
 FastMethod = Literal["rodas", "dopri5"]
 

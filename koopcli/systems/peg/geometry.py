@@ -9,10 +9,19 @@ Each side of the hole is one convex block bounded by the top surface, the chamfe
 the vertical hole wall. The chamfer angle is measured **from the horizontal**: it runs
 from its outer point ``A`` (on the top surface, ``chamfer_width`` out from the hole
 edge) down to point ``C`` at the hole edge, ``chamfer_width * tan(angle)`` below the
-top. Both convex edges ``A`` and ``C`` are rounded (radii ``radius_a``, ``radius_c``) so
-the contact normal turns smoothly (Fig. 4 rounds ``C``; ``A`` is rounded too so a peg
-landing near ``A`` sees no jump either). A flat hole bottom lies ``hole_depth`` below
-the top surface.
+top. The convex edge ``C`` is rounded (radius ``radius_c`` > 0, Fig. 4) so the contact
+normal turns smoothly there; ``A`` is rounded too by default (``radius_a``) so a peg
+landing near ``A`` sees no jump either, but may be sharp (``radius_a = 0``, as in
+Fig. 4): the normal of a peg corner then jumps from the top's to the chamfer's across
+the bisector at ``A``, and ``A`` pushes into a peg side as a vertex. A flat hole bottom
+lies ``hole_depth`` below the top surface.
+
+A rounded edge (a disc of radius ``r``, a point for a sharp ``A``) pressing into a flat
+peg side pushes with the full ``k d`` until the contact comes within ``side_fade`` of a
+peg corner, where its force fades out and the corner's own contact takes over. A rigid
+rounded ``C`` at depth ``d`` in a side meets the peg corner itself when the contact is
+about ``sqrt(2 r_C d)`` (0.05-0.3 mm for d = 1e-6 to 5e-5 m) from it, hence the default fade
+of 0.2 mm.
 
 The numba kernels read these parameters from flat float64 arrays; the ``G_*`` and
 ``P_*`` constants are the slots.
@@ -44,7 +53,8 @@ G_OCX = 11  # centre of the rounding at C, left block
 G_OCY = 12
 G_D = 13  # hole depth below the top surface
 G_YC = 14  # height of the sharp point C
-G_N = 15
+G_FADE = 15  # length over which a disc-on-side contact fades out at a peg corner
+G_N = 16
 
 # Slots of the physics array.
 P_M = 0  # kg
@@ -76,9 +86,13 @@ class PegGeometry:
     chamfer_angle : float
         Chamfer angle from the horizontal, rad, in (0, pi/2).
     radius_a, radius_c : float
-        Rounding radii of the convex edges ``A`` and ``C``, m.
+        Rounding radii of the convex edges ``A`` (>= 0; 0 is a sharp edge) and ``C``
+        (> 0), m.
     hole_depth : float
         Depth of the flat hole bottom below the top surface, m.
+    side_fade : float
+        Distance from a peg corner over which a rounded edge pressing into the peg
+        side fades out, m (> 0); see the module docstring.
     """
 
     peg_width: float = 0.02
@@ -89,11 +103,24 @@ class PegGeometry:
     radius_a: float = 1e-3
     radius_c: float = 1e-3
     hole_depth: float = 0.04
+    side_fade: float = 2e-4
+
+    def __post_init__(self) -> None:
+        if not self.radius_a >= 0.0:
+            raise ValueError(f"radius_a={self.radius_a} m must be >= 0 (0: a sharp A)")
+        if not self.radius_c > 0.0:
+            raise ValueError(f"radius_c={self.radius_c} m must be > 0")
+        if not self.side_fade > 0.0:
+            raise ValueError(f"side_fade={self.side_fade} m must be > 0")
 
     @classmethod
     def from_attrs(cls, attrs: dict[str, Any]) -> PegGeometry:
-        """Rebuild from :meth:`to_attrs` output (extra keys are ignored)."""
-        return cls(**{k: float(attrs[k]) for k in cls.__dataclass_fields__})
+        """Rebuild from :meth:`to_attrs` output (extra keys are ignored).
+
+        A field missing from ``attrs`` (written before the field existed, e.g.
+        ``side_fade``) takes its default.
+        """
+        return cls(**{k: float(attrs[k]) for k in cls.__dataclass_fields__ if k in attrs})
 
     def to_attrs(self) -> dict[str, Any]:
         """Plain-JSON description: the fields plus derived points, all python floats."""
@@ -136,7 +163,10 @@ class PegGeometry:
         return self.radius_a * math.tan(0.5 * turn_a), self.radius_c * math.tan(0.5 * turn_c)
 
     def rounding_centres(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """Centres of the roundings at ``A`` and ``C`` of the left block, m."""
+        """Centres of the roundings at ``A`` and ``C`` of the left block, m.
+
+        With ``radius_a = 0`` the centre at ``A`` is the sharp point ``A`` itself.
+        """
         s, c = math.sin(self.chamfer_angle), math.cos(self.chamfer_angle)
         a = self.half_hole
         cch = -(a + self.chamfer_width) * s
@@ -165,6 +195,7 @@ class PegGeometry:
         g[G_OCX], g[G_OCY] = ocx, ocy
         g[G_D] = self.hole_depth
         g[G_YC] = -self.chamfer_depth
+        g[G_FADE] = self.side_fade
         return g
 
 
@@ -237,7 +268,8 @@ def chamfer_outline(geometry: PegGeometry, n_arc: int = 64) -> dict[str, np.ndar
     ----------
     geometry : PegGeometry
     n_arc : int
-        Points per rounded edge.
+        Points per rounded edge (a sharp ``A`` gives ``n_arc`` copies of ``A``, so the
+        layout of the polylines does not depend on the radii).
 
     Returns
     -------

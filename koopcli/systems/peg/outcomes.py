@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from koopcli.systems.peg_geometry import PegGeometry
-from koopcli.systems.peg_metrics import first_two_point_depth, is_inserted
+from koopcli.systems.peg.geometry import PegGeometry
+from koopcli.systems.peg.metrics import first_two_point_depth, is_inserted
 
 
 def contact_phases(contact: np.ndarray) -> dict[str, np.ndarray]:

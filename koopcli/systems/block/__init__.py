@@ -15,7 +15,13 @@ from pydantic import Field, model_validator
 from scipy.integrate import solve_ivp
 
 from koopcli.errors import SimulationError
-from koopcli.systems.base import ProgressCallback, SimulationConfig, SimulationResult, System
+from koopcli.systems.base import (
+    ProgressCallback,
+    ReportedState,
+    SimulationConfig,
+    SimulationResult,
+    System,
+)
 
 GRAVITY = 9.81  # m/s^2, used only to express friction defaults as multiples of m g
 
@@ -110,6 +116,7 @@ class SlidingBlock(System):
     state_names: ClassVar[tuple[str, ...]] = ("x", "xdot")
     state_units: ClassVar[tuple[str, ...]] = ("m", "m/s")
     Config: ClassVar[type[SimulationConfig]] = BlockConfig
+    pose: ClassVar[tuple[ReportedState, ...]] = (ReportedState(0, "mm", 1e3),)
     config: BlockConfig
 
     def __init__(self, config: BlockConfig) -> None:
@@ -178,6 +185,10 @@ class SlidingBlock(System):
             "stribeck_velocity": self.friction.stribeck_velocity,
             "coulomb_velocity": self.friction.coulomb_velocity,
         }
+
+    def focus_mask(self, x: np.ndarray, per_sample: dict[str, np.ndarray]) -> np.ndarray:
+        """Samples slower than the Stribeck velocity, where friction switches."""
+        return np.abs(x[..., 1]) < self.friction.stribeck_velocity
 
     def phase_masks(
         self, x: np.ndarray, per_sample: dict[str, np.ndarray]

@@ -7,13 +7,19 @@ are off). The potential is a sum of ``(k/2) * delta**2`` terms:
 * each peg corner against each environment block (left, right, bottom), ``delta`` the
   depth of the corner inside the block. Each block is convex with rounded edges, so for
   depths below the rounding radius ``delta`` is C1 in the pose and its gradient is the
-  surface normal at the nearest point;
-* each rounded edge (``A`` and ``C`` of both blocks, a disc of radius ``r``) against each
-  peg side, ``delta = r - distance(centre, side line)``, weighted by a window ``W(u)``
-  of the position ``u`` of the contact along the side. ``W`` fades to zero over one
-  radius at the peg corners, where the corner term takes over; without it the force
-  jumps when the contact point leaves the side. The window's slope gives a small
-  tangential force, part of the exact gradient.
+  surface normal at the nearest point (at a sharp ``A`` it is only continuous: the
+  normal jumps from the top's to the chamfer's across the bisector);
+* each rounded edge (``A`` and ``C`` of both blocks, a disc of radius ``r``; a sharp
+  ``A``, ``r = 0``, is a vertex) against each peg side, ``delta = r - distance(centre,
+  side line)``, weighted by a window ``W(u)`` of the position ``u`` of the contact along
+  the side. ``W`` is 1 except within ``side_fade`` (geometry slot ``G_FADE``, default
+  0.2 mm) of a peg corner, where it fades to zero and the corner term takes over;
+  without it the force jumps when the contact point leaves the side. A rigid disc at
+  depth ``delta`` in a side reaches the peg corner itself when the contact is about
+  ``sqrt(2 r delta)`` from it (0.05-0.3 mm for the depths that occur), so a fade of
+  that length leaves the side at full ``k delta`` almost up to the corner; a fade of
+  one radius (1 mm) would act like a peg with 1 mm soft corners. The window's slope
+  gives a tangential force, part of the exact gradient.
 
 The normal force ``N = max(0, k delta + c ddelta)`` (Kelvin-Voigt) or
 ``max(0, k delta (1 + alpha ddelta))`` (Hunt-Crossley) never pulls; friction
@@ -30,11 +36,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from koopcli.systems.peg_geometry import (
+from koopcli.systems.peg.geometry import (
     G_A,
     G_CCH,
     G_COS,
     G_D,
+    G_FADE,
     G_L,
     G_OAX,
     G_OAY,
@@ -85,7 +92,9 @@ def _sd_left(g, px, py):
 
     Returns ``(sd, nx, ny, feature)`` with ``(nx, ny)`` the outward unit normal at the
     nearest surface point. Inside the cone of a rounded edge the distance is to the
-    arc; elsewhere the largest line distance, which is exact near the surface.
+    arc; elsewhere the largest line distance, which is exact near the surface. With a
+    sharp ``A`` (``radius_a = 0``) its cone holds only outside points, whose distance
+    is to the point ``A``; inside, the largest line distance is exact.
     """
     s = g[G_SIN]
     c = g[G_COS]
@@ -141,7 +150,10 @@ def _inside_lines(g, block, px, py):
 
 @njit(cache=True)
 def _disk(g, j):
-    """Rounded edge ``j`` (0 A left, 1 C left, 2 A right, 3 C right): centre, radius."""
+    """Rounded edge ``j`` (0 A left, 1 C left, 2 A right, 3 C right): centre, radius.
+
+    A sharp ``A`` is a disc of radius 0: its centre is the vertex.
+    """
     if j == 0:
         return g[G_OAX], g[G_OAY], g[G_RA]
     if j == 1:
@@ -185,7 +197,11 @@ def _smoothstep(z):
 
 @njit(cache=True)
 def _window(u, length, fade):
-    """Weight of a disc-on-side contact at ``u`` along a side of ``length``, and dW/du."""
+    """Weight of a disc-on-side contact at ``u`` along a side of ``length``, and dW/du.
+
+    ``fade`` is the geometry's ``side_fade``; ``PegConfig`` keeps it below a quarter of
+    the shorter side, so the two ramps never overlap.
+    """
     s0, d0 = _smoothstep(u / fade)
     s1, d1 = _smoothstep((length - u) / fade)
     return s0 * s1, (d0 * s1 - s0 * d1) / fade
@@ -193,8 +209,19 @@ def _window(u, length, fade):
 
 @njit(cache=True)
 def _disk_side_active(g, d, u, length, delta):
-    # d > -w/2: only the side the disc centre is nearest to, for any sane penetration.
-    return delta > 0.0 and d > -0.5 * g[G_W] and u > 0.0 and u < length
+    """Does the disc (centre at distance ``d`` from the side line, foot at ``u``) press
+    into this side?
+
+    Only the side the disc centre is nearest to counts: ``d > -w/2`` rules out the far
+    side, and a centre inside the peg (``d < 0``: a sharp ``A``, or a rounding pushed in
+    deeper than its radius) counts for this side only while the side is nearer than
+    the two sides meeting it (``-d < u`` and ``-d < length - u``); otherwise a vertex
+    just inside the bottom face would also press, with a window barely above zero, on
+    the whole width of a side wall. A centre outside (``d >= 0``) always passes these.
+    """
+    return (
+        delta > 0.0 and d > -0.5 * g[G_W] and u > 0.0 and u < length and -d < u and -d < length - u
+    )
 
 
 @njit(cache=True)
@@ -259,7 +286,7 @@ def _rhs(g, p, y, out):
             delta = r - d
             if not _disk_side_active(g, d, u, length, delta):
                 continue
-            w, dw = _window(u, length, r)
+            w, dw = _window(u, length, g[G_FADE])
             qx = xi_x - d * mx
             qy = xi_y - d * my
             vqx = vbx - om * qy
@@ -312,7 +339,7 @@ def _contact_potential(g, p, y):
             d, u, length, _, _, _, _, _ = _side(g, side, xi_x, xi_y)
             delta = r - d
             if _disk_side_active(g, d, u, length, delta):
-                w, _ = _window(u, length, r)
+                w, _ = _window(u, length, g[G_FADE])
                 e += 0.5 * p[P_K] * w * delta * delta
     return e
 
@@ -414,9 +441,9 @@ def _sample_info(g, y):
             new = LABEL_ROUNDED_C if is_c else LABEL_OTHER
             # Within half a fade length of a corner the disc touches the corner region:
             # one contact point with that corner, not a second one.
-            if u < 0.5 * r:
+            if u < 0.5 * g[G_FADE]:
                 tags[_SIDE_START[side]] = _merge(tags[_SIDE_START[side]], new)
-            elif length - u < 0.5 * r:
+            elif length - u < 0.5 * g[G_FADE]:
                 tags[_SIDE_END[side]] = _merge(tags[_SIDE_END[side]], new)
             else:
                 n_side_points += 1

@@ -1,15 +1,18 @@
-"""Analytic Jacobian of the peg's right-hand side (:func:`peg_contact._rhs`).
+"""Analytic Jacobian of the peg's right-hand side (:func:`contact._rhs`).
 
 The Rosenbrock fast path needs an exact Jacobian every step (its order conditions
 assume one), and ``solve_ivp`` needs a trustworthy one: both call :func:`_jac`. It
 differentiates the same contact terms as ``_rhs``, term by term, one state column at a
-time; ``tests/test_peg_jacobian.py`` checks it against central differences.
+time; ``tests/test_peg_contact.py`` checks it against central differences.
 
 Notation as in ``_rhs``: state ``(X, Y, theta, VX, VY, omega)``; for a corner contact the
 corner offset ``r = R b``, point ``P = X + r`` with velocity ``vP = V + omega J r``
 (``J`` the quarter turn), outward normal ``n`` with ``dn/dP = (I - n n^T) / rho`` on a
-rounded edge of radius ``rho`` and zero on a flat; for a disc-on-side contact the disc
-centre in the body frame ``xi = R^T (O - X)``, with ``dxi/dtheta = -J xi``.
+rounded edge (``rho`` the distance of ``P`` from the rounding's centre) and zero on a
+flat; for a disc-on-side contact the disc centre in the body frame ``xi = R^T (O - X)``,
+with ``dxi/dtheta = -J xi``, and the window of length ``side_fade``. A sharp ``A``
+(radius 0) never holds a corner inside its cone, and as a vertex on a side it is a
+disc of radius 0: neither needs a curvature.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import math
 
 from numba import njit
 
-from koopcli.systems.peg_contact import (
+from koopcli.systems.peg.contact import (
     _CORNER_SX,
     _CORNER_SY,
     F_ARC_A,
@@ -30,7 +33,8 @@ from koopcli.systems.peg_contact import (
     _sd_block,
     _side,
 )
-from koopcli.systems.peg_geometry import (
+from koopcli.systems.peg.geometry import (
+    G_FADE,
     G_L,
     G_RA,
     G_RC,
@@ -60,7 +64,7 @@ def _smoothstep2(z):
 
 @njit(cache=True)
 def _window2(u, length, fade):
-    """Window ``W(u)`` of ``peg_contact._window`` with ``W'`` and ``W''``."""
+    """Window ``W(u)`` of ``contact._window`` with ``W'`` and ``W''``."""
     s0, a0, b0 = _smoothstep2(u / fade)
     s1, a1, b1 = _smoothstep2((length - u) / fade)
     w = s0 * s1
@@ -81,7 +85,7 @@ def _normal_force_grad(p, delta, ddelta):
 def _rhs_jac(g, p, y, f, jac):
     """Right-hand side ``f`` (6,) and its Jacobian ``jac`` (6, 6) at the state ``y`` (6,).
 
-    ``f`` equals ``peg_contact._rhs`` up to round-off; computing both in one pass
+    ``f`` equals ``contact._rhs`` up to round-off; computing both in one pass
     shares the contact geometry.
     """
     for i in range(6):
@@ -136,11 +140,13 @@ def _rhs_jac(g, p, y, f, jac):
             fx_all += fx
             fy_all += fy
             tq_all += rx * fy - ry * fx
+            # Inside a rounding's cone rho = r - delta is the distance from its centre
+            # (positive except at the centre itself; a sharp A's cone holds no inside point).
             curv = 0.0
-            if feature == F_ARC_A:
-                curv = 1.0 / (g[G_RA] - delta)
-            elif feature == F_ARC_C:
-                curv = 1.0 / (g[G_RC] - delta)
+            if feature == F_ARC_A or feature == F_ARC_C:
+                rho = (g[G_RA] if feature == F_ARC_A else g[G_RC]) - delta
+                if rho > 0.0:
+                    curv = 1.0 / rho
             for col in range(6):
                 # dP, dvP, dr for this state column.
                 dpx = 1.0 if col == 0 else (-ry if col == 2 else 0.0)
@@ -188,7 +194,7 @@ def _rhs_jac(g, p, y, f, jac):
             delta = r - d
             if not _disk_side_active(g, d, u, length, delta):
                 continue
-            w, dw, ddw = _window2(u, length, r)
+            w, dw, ddw = _window2(u, length, g[G_FADE])
             qx = xi_x - d * mx
             qy = xi_y - d * my
             vqx = vbx - om * qy

@@ -1,0 +1,83 @@
+"""The shared least-squares fit of a Koopman matrix on a fixed lift (EDMD).
+
+``K`` minimises ``sum ||z_{t+1} - K z_t||^2 + ridge * ||K D||^2`` over the consecutive pairs
+of the training windows, with ``z = lift(x)``. The Gram matrices ``G = Z^T Z`` and
+``A = Z^T Z'`` are accumulated over chunks of trajectories, so memory is of the lift size,
+not of the data, and the result is the same as the one-shot product to rounding. Columns are
+scaled to unit Gram diagonal (``D = sqrt(diag G)``) before the solve, so ``ridge`` is relative
+and does not depend on the units of the observables, and ``G_s + ridge I`` is inverted
+through its eigen-decomposition.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from koopcli.models.base import LinearKoopman, TrainingSet, state_output_map
+from koopcli.observables import Lift
+
+MIN_RIDGE = 1e-14
+"""Smallest useful relative ridge: below it the scaled Gram route is round-off."""
+
+
+def check_ridge(value: float) -> float:
+    """A params validator: 0 or at least ``MIN_RIDGE`` (smaller is round-off)."""
+    if 0.0 < value < MIN_RIDGE:
+        raise ValueError(f"must be 0 or at least {MIN_RIDGE}; smaller is round-off")
+    return value
+
+
+def accumulate_gram(
+    lift: Lift, data: TrainingSet, max_pairs: int = 100_000
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """``G = Z^T Z``, ``A = Z^T Z'`` (n_lift, n_lift) over all pairs, and the pair count.
+
+    Each chunk of whole trajectories is lifted once; its pairs are rows ``t`` and ``t + 1``
+    of the same window.
+    """
+    n = lift.n_out
+    G = np.zeros((n, n))
+    A = np.zeros((n, n))
+    count = 0
+    for rows in data.trajectory_chunks(max_pairs):
+        windows = [data.x[i, : data.length[i]] for i in rows]
+        z = lift.transform(np.concatenate(windows))
+        ends = np.cumsum([w.shape[0] for w in windows])
+        is_now = np.ones(z.shape[0], dtype=bool)
+        is_now[ends - 1] = False
+        z_now = z[is_now]
+        z_next = z[np.flatnonzero(is_now) + 1]
+        G += z_now.T @ z_now
+        A += z_now.T @ z_next
+        count += z_now.shape[0]
+    return G, A, count
+
+
+def solve_koopman(G: np.ndarray, A: np.ndarray, ridge: float) -> np.ndarray:
+    """``K`` from the Gram matrices, with the relative Tikhonov weight ``ridge``.
+
+    ``ridge == 0`` gives the minimum-norm least-squares solution (eigenvalues of the scaled
+    Gram below ``n * eps * max`` are dropped, as ``lstsq`` does with its default cut-off).
+    """
+    if ridge != 0.0 and ridge < MIN_RIDGE:
+        raise ValueError(f"ridge={ridge} is below {MIN_RIDGE} (use 0 for exact least squares)")
+    d = np.sqrt(np.diag(G))
+    d = np.where(d > 0, d, 1.0)
+    Gs = G / d[:, None] / d[None, :]
+    w, V = np.linalg.eigh(0.5 * (Gs + Gs.T))
+    if ridge == 0.0:
+        keep = w > w.max() * G.shape[0] * np.finfo(float).eps
+        inv = np.where(keep, 1.0 / np.where(keep, w, 1.0), 0.0)
+    else:
+        inv = 1.0 / (np.maximum(w, 0.0) + ridge)
+    kt = (V * inv) @ (V.T @ (A / d[:, None]))
+    return (kt / d[:, None]).T
+
+
+def fit_edmd(lift: Lift, data: TrainingSet, ridge: float) -> LinearKoopman:
+    """EDMD on ``lift`` over the pairs of ``data``; ``lift`` must start with the state."""
+    if data.n_pairs() == 0:
+        raise ValueError("the training windows hold no consecutive pairs")
+    G, A, _ = accumulate_gram(lift, data)
+    K = solve_koopman(G, A, ridge)
+    return LinearKoopman(K, state_output_map(data.n_state, lift.n_out), lift)

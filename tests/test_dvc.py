@@ -1,0 +1,228 @@
+"""The structure of dvc.yaml, read as YAML (no DVC run): what each stage declares matches
+what its command reads and writes."""
+
+from __future__ import annotations
+
+import itertools
+import re
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from koopcli.io import artefacts as a
+from koopcli.models import MODELS
+from koopcli.systems import SYSTEMS
+
+ROOT = Path(__file__).resolve().parents[1]
+DVC = yaml.safe_load((ROOT / "dvc.yaml").read_text())
+STAGES: dict[str, dict[str, Any]] = DVC["stages"]
+PARAMS = yaml.safe_load((ROOT / "params.yaml").read_text())
+
+
+def body(stage: dict[str, Any]) -> dict[str, Any]:
+    """The stage template (``do`` of a foreach stage, else the stage itself)."""
+    return stage.get("do", stage)
+
+
+def paths(entries: list) -> list[str]:
+    """Paths of deps/outs/plots/metrics lists (entries may be ``{path: options}``)."""
+    return [next(iter(e)) if isinstance(e, dict) else e for e in entries or []]
+
+
+def params_keys(stage: dict[str, Any]) -> list[str]:
+    keys = []
+    for entry in body(stage).get("params", []):
+        keys += [entry] if isinstance(entry, str) else [k for v in entry.values() for k in v]
+    return keys
+
+
+def substitute(text: str, values: dict[str, str]) -> str:
+    def one(match: re.Match) -> str:
+        name = match.group(1)
+        if name not in values:
+            raise KeyError(f"no value for ${{{name}}} in {text!r}")
+        return values[name]
+
+    return re.sub(r"\$\{([^}]+)\}", one, text)
+
+
+def instances(name: str, params: dict[str, Any] = PARAMS) -> list[dict[str, str]]:
+    """The substitution values of each instance a stage expands to under ``params``."""
+    stage = STAGES[name]
+    if "foreach" in stage:
+        over = substitute_ref(stage["foreach"], params)
+        assert isinstance(over, dict), f"{name}: foreach over {stage['foreach']}"
+        return [{"key": k, "item": v} for k, v in over.items()]
+    if "matrix" in stage:
+        axes = {axis: substitute_ref(ref, params) for axis, ref in stage["matrix"].items()}
+        combos = itertools.product(*(list(v) for v in axes.values()))  # dict: its keys
+        return [
+            {f"item.{axis}": v for axis, v in zip(axes, combo, strict=True)} for combo in combos
+        ]
+    return [{}]
+
+
+def substitute_ref(ref: Any, params: dict[str, Any]) -> Any:
+    match = re.fullmatch(r"\$\{([\w.]+)\}", str(ref))
+    assert match, ref
+    value: Any = params
+    for part in match.group(1).split("."):
+        value = value[part]
+    return value
+
+
+def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[list[str]]:
+    template = body(STAGES[name])
+    return [
+        [substitute(p, values) for p in paths(template.get(field, []))]
+        for values in instances(name, params)
+    ]
+
+
+def test_stage_names() -> None:
+    assert set(STAGES) == {"simulate", "cluster-rbf", "train-rbf", "train", "evaluate", "report"}
+
+
+def test_train_without_rbf_has_no_rbf_dependency() -> None:
+    stage = STAGES["train"]
+    assert stage["matrix"]["model"] == "${models}"
+    assert not [d for d in paths(stage["deps"]) if "rbf" in d]
+    assert not [p for p in params_keys(stage) if "rbf" in p]
+
+
+def test_train_rbf_depends_on_its_own_rbf_set() -> None:
+    stage = STAGES["train-rbf"]
+    assert stage["matrix"]["model"] == "${rbf_models}"
+    assert "data/${item.system}/rbf/${item.model}.zarr" in paths(stage["deps"])
+    assert "train.${item.system}.${item.model}" in params_keys(stage)
+    assert STAGES["cluster-rbf"]["matrix"]["model"] == "${rbf_models}"
+    assert paths(STAGES["cluster-rbf"]["outs"]) == ["data/${item.system}/rbf/${item.model}.zarr"]
+
+
+def test_device_is_in_no_stage_params_and_only_in_deep_model_blocks() -> None:
+    for name, stage in STAGES.items():
+        assert not [k for k in params_keys(stage) if "device" in k.split(".")], name
+    assert "device" not in PARAMS["train"]
+    for entry, block in PARAMS["train"].items():
+        for model, config in block.items():
+            if isinstance(config, dict) and "device" in config:
+                assert MODELS[model].deep, f"train.{entry}.{model}.device"
+
+
+def test_every_stage_but_report_depends_on_io_and_params() -> None:
+    for name, stage in STAGES.items():
+        deps = paths(body(stage)["deps"])
+        if name == "report":
+            continue
+        assert "koopcli/io" in deps, name
+        assert "koopcli/params.py" in deps, name
+
+
+def test_commands_are_koop_commands_with_real_options() -> None:
+    from koopcli.cli import app
+
+    commands = {c.name or c.callback.__name__.replace("_", "-") for c in app.registered_commands}
+    for name, stage in STAGES.items():
+        cmd = body(stage)["cmd"].split()
+        assert cmd[0] == "koop" and cmd[1] in commands, name
+        for option in [w for w in cmd if w.startswith("--")]:
+            assert option in ("--system", "--model"), (name, option)
+
+
+def test_outputs_are_where_the_commands_write() -> None:
+    d = Path("data")
+
+    def one(name: str, field: str) -> list[list[str]]:
+        return expanded(name, field)
+
+    for (out,), values in zip(one("simulate", "outs"), instances("simulate"), strict=True):
+        assert out == str(a.trajectories_path(d, values["key"]))
+    for stage in ("train", "train-rbf"):
+        for outs, plots, v in zip(
+            one(stage, "outs"), one(stage, "plots"), instances(stage), strict=True
+        ):
+            entry, model = v["item.system"], v["item.model"]
+            assert outs == [str(a.model_path(d, entry, model))]
+            assert plots == [str(a.history_path(d, entry, model))]
+    for (out,), v in zip(one("cluster-rbf", "outs"), instances("cluster-rbf"), strict=True):
+        assert out == str(a.rbf_path(d, v["item.system"], v["item.model"]))
+    for outs, metrics, plots, v in zip(
+        one("evaluate", "outs"),
+        one("evaluate", "metrics"),
+        one("evaluate", "plots"),
+        instances("evaluate"),
+        strict=True,
+    ):
+        entry = v["key"]
+        assert outs == [str(a.eval_path(d, entry))]
+        assert metrics == [str(a.metrics_path(d, entry))]
+        assert plots == [str(a.plots_path(d, entry, "m").parent)]
+
+
+def test_the_stages_cover_the_study() -> None:
+    n_entries = len(PARAMS["systems"])
+    assert len(instances("simulate")) == len(instances("evaluate")) == n_entries
+    assert len(instances("train")) == n_entries * len(PARAMS["models"])
+    assert len(instances("train-rbf")) == n_entries * len(PARAMS["rbf_models"])
+    assert len(instances("cluster-rbf")) == n_entries * len(PARAMS["rbf_models"])
+
+
+def test_data_dependencies_are_outputs_of_other_stages() -> None:
+    outs = {p for name in STAGES for group in expanded(name, "outs") for p in group}
+    outs |= {p for name in STAGES for group in expanded(name, "plots") for p in group}
+    for name in STAGES:
+        for deps in expanded(name, "deps"):
+            for dep in deps:
+                if dep.startswith("data/") or dep == "data":
+                    assert (
+                        dep == "data" or dep in outs or any(o.startswith(dep + "/") for o in outs)
+                    ), (name, dep)
+
+
+@pytest.mark.parametrize("params_file", ["params.yaml", "ci/smoke-params.yaml"])
+def test_every_declared_params_key_exists(params_file: str) -> None:
+    params = yaml.safe_load((ROOT / params_file).read_text())
+    for name, stage in STAGES.items():
+        for values in instances(name, params):
+            for key in params_keys(stage):
+                node: Any = params
+                for part in substitute(key, values).split("."):
+                    assert isinstance(node, dict) and part in node, (params_file, name, key)
+                    node = node[part]
+
+
+def code_deps() -> set[str]:
+    return {
+        p
+        for name in STAGES
+        for group in expanded(name, "deps")
+        for p in group
+        if p.startswith("koopcli")
+    }
+
+
+def test_every_code_dependency_outside_the_systems_exists() -> None:
+    missing = [
+        p
+        for p in sorted(code_deps())
+        if not p.startswith("koopcli/systems/") and not (ROOT / p).exists()
+    ]
+    assert not missing
+
+
+
+
+@pytest.mark.parametrize("module", sorted(SYSTEMS))
+def test_every_code_dependency_of_a_system_stage_exists(module: str) -> None:
+    """The code deps of the stages that run ``module`` (simulate, evaluate) are on disk."""
+    params = {**PARAMS, "systems": {"entry": module}}
+    checked = 0
+    for name in ("simulate", "evaluate"):
+        for deps in expanded(name, "deps", params):
+            for dep in deps:
+                if dep.startswith("koopcli"):
+                    assert (ROOT / dep).exists(), f"{name}: {dep} does not exist"
+                    checked += 1
+    assert checked
