@@ -128,7 +128,8 @@ train:
     dkn:                     # the paper's 1000-observable block DKN
       n_observables: 1000
       hidden_widths: [128, 128]
-      max_epochs: 25         # ~10 s per epoch at 1000 observables on 2 cores
+      windows_per_epoch: 4096
+      max_epochs: 12         # ~10-20 s per epoch at 1000 observables on 2 cores: the budget
       device: auto
     combined:
       n_observables: 200     # Table I
@@ -148,7 +149,7 @@ train:
       n_observables: 250     # same lifted size as rbf (250) and combined (200 + 50)
       k: 20                  # Table I: 10 ms at 0.5 ms steps
       windows_per_epoch: 4096
-      max_epochs: 30         # ~2 s per epoch on 2 cores: the 30-minute budget, see README
+      max_epochs: 20         # ~2-4 s per epoch on 2 cores: the 30-minute budget, see README
       replicates: 3
       device: auto
     combined:                # one fit per replicate of its RBF set (3)
@@ -156,7 +157,7 @@ train:
       k: 20
       gamma_rbf: 0.1
       windows_per_epoch: 4096
-      max_epochs: 30
+      max_epochs: 20
       device: auto
   peg_wide:
     stride: 5
@@ -167,8 +168,8 @@ train:
     rbf: {ridge: 1.0e-10}
     rbf_large: {ridge: 1.0e-8}
     rbf_uniform: {ridge: 1.0e-10}
-    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 20, device: auto}
-    combined: {n_observables: 200, windows_per_epoch: 4096, max_epochs: 20, device: auto}
+    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 10, device: auto}
+    combined: {n_observables: 200, windows_per_epoch: 4096, max_epochs: 10, device: auto}
 
 evaluate:
   confidence: 0.95           # Student-t and bootstrap intervals over validation drops
