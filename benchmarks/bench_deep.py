@@ -15,17 +15,16 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from koopcli.models.base import FitContext
+from koopcli.models.base import FitContext, TrainingSet
 from koopcli.models.combined import Combined, CombinedConfig
 from koopcli.models.dkn import Dkn, DknConfig
-from koopcli.observables.rbf import RbfFeatures, StateScaling
+from koopcli.observables.rbf import RbfLift, StateScaling
 
 
 @dataclass(frozen=True)
@@ -68,10 +67,10 @@ def synthetic(case: Case, seed: int = 0, dt: float = 0.01) -> np.ndarray:
     return out
 
 
-def random_rbf(x: np.ndarray, n_rbf: int, seed: int = 0) -> RbfFeatures:
+def random_rbf(x: np.ndarray, n_rbf: int, seed: int = 0) -> RbfLift:
     flat = x.reshape(-1, x.shape[-1])
     centers = flat[np.random.default_rng(seed).choice(len(flat), n_rbf, replace=False)]
-    return RbfFeatures(centers=centers, scaling=StateScaling.fit(flat), eps=1.0)
+    return RbfLift(centers, StateScaling.fit(flat), 1.0)
 
 
 def machine() -> str:
@@ -105,25 +104,21 @@ def bench(
         refit=refit,
     )
     if model == "dkn":
-        est, ctx = Dkn(DknConfig(**common)), FitContext(seed=0, device=device)
+        est, ctx = Dkn(DknConfig(**common, device=device)), FitContext(seed=0, device=device)
     else:
-        est = Combined(CombinedConfig(**common))
+        est = Combined(CombinedConfig(**common, device=device))
         ctx = FitContext(seed=0, device=device, rbf=random_rbf(x, 50))
     t0 = time.perf_counter()
-    fit = est.fit(x, ctx)
+    fit = est.fit(TrainingSet.full(x), ctx)
     total = time.perf_counter() - t0
-    wps = fit.history["windows_per_second"]
-    steady = wps[1:] if len(wps) > 1 else wps  # the first epoch warms caches up
+    # timings live in FitResult.timing (never in the artefact): totals over all epochs
+    train_s = fit.timing["train_seconds"]
     return {
-        "windows_per_s": statistics.median(steady),
-        "windows_per_s_best": max(steady),
-        "epoch_s": statistics.median(
-            fit.history["epoch_seconds"][1:] or fit.history["epoch_seconds"]
-        ),
-        "export_s": total - fit.info["train_seconds"],
+        "windows_per_s": fit.timing["windows_per_second"],
+        "epoch_s": train_s / max(epochs, 1),
+        "export_s": total - train_s,
         "n_lift": fit.model.n_lift,
-        "params": sum(a.size for k, a in fit.model.to_arrays().items() if k.startswith("enc_"))
-        + fit.model.K.size,
+        "params": fit.model.parameter_count(),
     }
 
 
@@ -164,7 +159,7 @@ def main() -> None:
                 rows.append((system, model, n_obs, r, load))
                 print(
                     f"{system:5s} {model:8s} n_g={n_obs:5d} n_lift={r['n_lift']:5d} "
-                    f"{r['windows_per_s']:8.0f} windows/s (best {r['windows_per_s_best']:.0f}), "
+                    f"{r['windows_per_s']:8.0f} windows/s, "
                     f"epoch {r['epoch_s']:.2f} s, export {r['export_s']:.2f} s, load {load:.1f}",
                     flush=True,
                 )
@@ -174,17 +169,17 @@ def main() -> None:
             f"Machine: {machine()}; device {args.device}.",
             f"Per case: {args.epochs} epochs x {args.windows} windows, k={c.k}, "
             f"batch {c.batch_size}, hidden {list(c.hidden_widths)}, {c.precision}; "
-            "median over epochs 2.. (the first warms up); export = refit + eigenvalues.",
+            "mean over all epochs, validation included; export = refit + eigenvalues.",
             "",
-            "| system (traj x steps x states) | model | n_g | n_lift | windows/s | best | "
+            "| system (traj x steps x states) | model | n_g | n_lift | windows/s | "
             "s/epoch | export s | load avg |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|",
         ]
         for system, model, n_obs, r, load in rows:
             cs = CASES[system]
             lines.append(
                 f"| {system} ({cs.n_traj}x{cs.n_steps}x{cs.n_state}) | {model} | {n_obs} | "
-                f"{r['n_lift']} | {r['windows_per_s']:.0f} | {r['windows_per_s_best']:.0f} | "
+                f"{r['n_lift']} | {r['windows_per_s']:.0f} | "
                 f"{r['epoch_s']:.2f} | {r['export_s']:.2f} | {load:.1f} |"
             )
         args.out.write_text("\n".join(lines) + "\n")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from koopcli.stats import PairedDifference, separation_sentence
+from koopcli.stats import PairedDifference, not_separated_reason, separation_sentence
 
 CLAIM = ("combined", "dkn", "rbf")
 """The paper's ordering on the peg (sec. V-C, Fig. 7): combined < DKN < RBF."""
@@ -44,12 +44,20 @@ def claim_sentence(records: list[dict[str, Any]], label: str) -> str:
         elif d.separated:
             verdict = f"{a} < {b} is reversed: {a} is worse (separated)"
         else:
-            verdict = f"{a} and {b} cannot be separated"
+            verdict = f"{a} and {b} cannot be separated ({not_separated_reason(d)})"
         parts.append(f"{verdict}, {a} - {b} = {mean:.3g} [{lo:.3g}, {hi:.3g}]")
     return f"Paper's ordering at {label}: " + "; ".join(parts) + "."
 
 
-def pair_sentence(records: list[dict[str, Any]], models: list[str], label: str) -> str:
-    """``separation_sentence`` over the comparisons among ``models`` only."""
-    keep = [to_diff(r) for r in records if r["model_a"] in models and r["model_b"] in models]
+def pair_sentence(
+    records: list[dict[str, Any]], left: list[str], right: list[str], label: str
+) -> str:
+    """``separation_sentence`` over the comparisons of a model in ``left`` with one in
+    ``right`` (the Koopman models against the yardsticks)."""
+    keep = [
+        to_diff(r)
+        for r in records
+        if (r["model_a"] in left and r["model_b"] in right)
+        or (r["model_a"] in right and r["model_b"] in left)
+    ]
     return separation_sentence(keep, label) if keep else ""

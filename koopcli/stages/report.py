@@ -160,8 +160,9 @@ def _comparisons(doc: Document, ctx: SystemContext) -> None:
         for key in ctx.summary["horizons"]:
             doc.paragraph(claim_sentence(comps[key], _label(key)))
     yard = [n for n in names if MODELS[n].role == "yardstick"]
+    doc.paragraph("The Koopman models against the yardsticks, horizon by horizon:")
     for key in ctx.summary["horizons"]:
-        text = pair_sentence(comps[key], koopman + yard, _label(key))
+        text = pair_sentence(comps[key], koopman, yard, _label(key))
         if text:
             doc.paragraph(text)
 
