@@ -23,6 +23,7 @@ from koopcli.systems.peg import (
 )
 from koopcli.systems.peg.contact import _rhs
 from koopcli.systems.peg.jacobian import _rhs_jac
+from tests.peg_support import fd_jacobian
 
 GEO = PegGeometry()
 W, L = GEO.peg_width, GEO.peg_length
@@ -201,20 +202,6 @@ def test_labels_are_mirror_symmetric_and_match_the_polygon(drops, which, dx, dy,
         _check_label(state, int(lab), pen)
 
 
-def _fd_jacobian(g, p, y):
-    jac = np.empty((6, 6))
-    fp, fm = np.empty(6), np.empty(6)
-    for j in range(6):
-        h = 1e-10 if j < 3 else 1e-9
-        yp, ym = y.copy(), y.copy()
-        yp[j] += h
-        ym[j] -= h
-        _rhs(g, p, yp, fp)
-        _rhs(g, p, ym, fm)
-        jac[:, j] = (fp - fm) / (2 * h)
-    return jac
-
-
 @pytest.mark.parametrize("model", ["kelvin_voigt", "hunt_crossley"])
 def test_analytic_jacobian_matches_finite_differences(drops, model):
     peg = Peg(PegConfig(contact_model=model))
@@ -229,7 +216,7 @@ def test_analytic_jacobian_matches_finite_differences(drops, model):
         _rhs_jac(g, p, y, f, jac)
         _rhs(g, p, y, f_ref)
         np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-9)
-        fd = _fd_jacobian(g, p, y)
+        fd = fd_jacobian(g, p, y)
         scale = np.abs(fd).max(axis=1, keepdims=True) + 1.0
         assert np.max(np.abs(jac - fd) / scale) < 1e-4, (i, k, labels[i, k])
 

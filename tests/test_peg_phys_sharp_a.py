@@ -19,6 +19,7 @@ from koopcli.systems.peg import (
 from koopcli.systems.peg.contact import _rhs
 from koopcli.systems.peg.jacobian import _rhs_jac
 from koopcli.systems.peg.rodas import _feature_length
+from tests.peg_support import fd_jacobian
 
 SHARP = PegGeometry(radius_a=0.0)
 W, L = SHARP.peg_width, SHARP.peg_length
@@ -85,20 +86,6 @@ def test_vertex_pushes_into_a_flat_side_with_k_d():
     np.testing.assert_allclose(force, [0.0, phys.stiffness * d], rtol=1e-9, atol=1e-9)
 
 
-def _fd_jacobian(g, p, y):
-    jac = np.empty((6, 6))
-    fp, fm = np.empty(6), np.empty(6)
-    for j in range(6):
-        h = 1e-10 if j < 3 else 1e-9
-        yp, ym = y.copy(), y.copy()
-        yp[j] += h
-        ym[j] -= h
-        _rhs(g, p, yp, fp)
-        _rhs(g, p, ym, fm)
-        jac[:, j] = (fp - fm) / (2 * h)
-    return jac
-
-
 @pytest.mark.parametrize("model", ["kelvin_voigt", "hunt_crossley"])
 @pytest.mark.parametrize(
     ("u", "gap"),
@@ -119,7 +106,7 @@ def test_jacobian_near_a_sharp_a(model, u, gap):
     _rhs(g, p, y, f_ref)
     np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-9)
     assert np.any(jac[3:] != 0.0)
-    fd = _fd_jacobian(g, p, y)
+    fd = fd_jacobian(g, p, y)
     scale = np.abs(fd).max(axis=1, keepdims=True) + 1.0
     assert np.max(np.abs(jac - fd) / scale) < 1e-4
 

@@ -17,6 +17,7 @@ import pytest
 from koopcli.systems.peg import PegGeometry, PegPhysics, signed_distance, state_derivative
 from koopcli.systems.peg.contact import _rhs
 from koopcli.systems.peg.jacobian import _rhs_jac
+from tests.peg_support import fd_jacobian
 
 GEO = PegGeometry()
 PHYS = PegPhysics()
@@ -113,20 +114,6 @@ def test_total_force_is_continuous_as_the_contact_runs_off_the_corner():
     assert np.all(mag[off] > 0.0)
 
 
-def _fd_jacobian(g, p, y):
-    jac = np.empty((6, 6))
-    fp, fm = np.empty(6), np.empty(6)
-    for j in range(6):
-        h = 1e-10 if j < 3 else 1e-9
-        yp, ym = y.copy(), y.copy()
-        yp[j] += h
-        ym[j] -= h
-        _rhs(g, p, yp, fp)
-        _rhs(g, p, ym, fm)
-        jac[:, j] = (fp - fm) / (2 * h)
-    return jac
-
-
 def _check_jacobian(geo: PegGeometry, phys: PegPhysics, y: np.ndarray) -> None:
     g = geo.as_array()
     p = phys.as_array(geo)
@@ -135,7 +122,7 @@ def _check_jacobian(geo: PegGeometry, phys: PegPhysics, y: np.ndarray) -> None:
     _rhs(g, p, y, f_ref)
     np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-9)
     assert np.any(jac[3:] != 0.0)  # in contact
-    fd = _fd_jacobian(g, p, y)
+    fd = fd_jacobian(g, p, y)
     scale = np.abs(fd).max(axis=1, keepdims=True) + 1.0
     assert np.max(np.abs(jac - fd) / scale) < 1e-4
 
