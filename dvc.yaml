@@ -11,6 +11,8 @@ stages:
         - koopcli/systems/base.py
         - koopcli/systems/${item}
         - koopcli/stages/simulate.py
+        - koopcli/stages/freshness.py
+        - koopcli/simulation
         - koopcli/io
         - koopcli/params.py
         - koopcli/seeding.py
@@ -31,6 +33,7 @@ stages:
       - koopcli/observables/rbf.py
       - koopcli/observables/base.py
       - koopcli/stages/cluster_rbf.py
+      - koopcli/stages/freshness.py
       - koopcli/io
       - koopcli/params.py
       - koopcli/seeding.py
@@ -51,6 +54,7 @@ stages:
       - koopcli/models
       - koopcli/observables
       - koopcli/stages/train.py
+      - koopcli/stages/freshness.py
       - koopcli/io
       - koopcli/params.py
       - koopcli/seeding.py
@@ -74,6 +78,7 @@ stages:
       - koopcli/models
       - koopcli/observables
       - koopcli/stages/train.py
+      - koopcli/stages/freshness.py
       - koopcli/io
       - koopcli/params.py
       - koopcli/seeding.py
@@ -101,6 +106,8 @@ stages:
         - koopcli/systems/base.py
         - koopcli/systems/${item}
         - koopcli/stages/evaluate.py
+        - koopcli/stages/freshness.py
+        - koopcli/metrics_schema.py
         - koopcli/io
         - koopcli/params.py
       params:
@@ -118,17 +125,52 @@ stages:
         - data/${key}/curves:
             cache: false
 
+  control:                   # the block takes a force input; the peg does not (yet)
+    cmd: koop control --system block
+    deps:
+      - data/block/rbf/rbf.zarr
+      - koopcli/control
+      - koopcli/models/edmdc.py
+      - koopcli/models/base.py
+      - koopcli/models/linear_fit.py
+      - koopcli/observables
+      - koopcli/systems/base.py
+      - koopcli/systems/block
+      - koopcli/stages/control.py
+      - koopcli/stages/freshness.py
+      - koopcli/metrics.py
+      - koopcli/io
+      - koopcli/params.py
+      - koopcli/seeding.py
+    params:
+      - seed
+      - systems.block
+      - rbf_models
+      - simulate.block
+      - cluster_rbf.block.rbf
+      - control.block
+    outs:
+      - data/block/control
+    metrics:
+      - data/block/control_metrics.json:
+          cache: false
+
   report:
     cmd: koop report
     deps:
-      - data
+      - data                 # every entry's artefacts and the sweep summaries (data/sweeps)
       - koopcli/report
       - koopcli/stages/report.py
+      - koopcli/sweep.py
+      - koopcli/metrics_schema.py
     params:
+      - seed
       - report
       - systems
       - models
       - rbf_models
+      - evaluate
+      - control
     outs:
       - reports/report.html:
           cache: false

@@ -115,61 +115,52 @@ cluster_rbf:
     rbf_uniform: {n_centers: 250, eps: 2.0, placement: uniform}
     combined: {n_centers: 50, eps: nearest, placement: contact}
 
-train:
-  block:
+train:                       # only what the study sets; `koop params train.<entry>.<model>`
+  block:                     # shows every key with its default (sweep one: -S '+key=value')
     stride: 1                # model step = stride * simulate.block.dt
     freeze: {}
-    dmd: {ridge: 1.0e-10}
-    knn: {k: 5}
-    poly: {degree: 5, ridge: 1.0e-10}
-    rbf: {ridge: 1.0e-10}
-    rbf_large: {ridge: 1.0e-10}
-    rbf_uniform: {ridge: 1.0e-10}
+    dmd: {}                  # ridge 1e-10 (relative), spectral radius bounded by 1
+    knn: {}                  # k = 5 nearest training drops
+    poly: {degree: 5}
+    rbf: {}
+    rbf_large: {}
+    rbf_uniform: {}
     dkn:                     # the paper's 1000-observable block DKN
       n_observables: 1000
-      hidden_widths: [128, 128]
       windows_per_epoch: 4096
       max_epochs: 12         # ~10-20 s per epoch at 1000 observables on 2 cores: the budget
-      device: auto
-    combined:
-      n_observables: 200     # Table I
-      hidden_widths: [128, 128]
-      gamma_rbf: 0.1
-      device: auto
+    combined: {}             # 200 learned observables (Table I) + the RBF set, gamma_rbf 0.1
   peg:
     stride: 5                # model step 0.5 ms
     freeze: {}
-    dmd: {ridge: 1.0e-10}
-    knn: {k: 5}
-    poly: {degree: 3, ridge: 1.0e-10}
-    rbf: {ridge: 1.0e-10}
-    rbf_large: {ridge: 1.0e-10}
-    rbf_uniform: {ridge: 1.0e-10}
-    dkn:
+    dmd: {}
+    knn: {}
+    poly: {}                 # degree 3
+    rbf: {}
+    rbf_large: {}
+    rbf_uniform: {}
+    dkn:                     # k = 20 steps per window (Table I: 10 ms at 0.5 ms steps)
       n_observables: 250     # same lifted size as rbf (250) and combined (200 + 50)
-      k: 20                  # Table I: 10 ms at 0.5 ms steps
       windows_per_epoch: 4096
       max_epochs: 20         # ~2-4 s per epoch on 2 cores: the 30-minute budget, see README
       replicates: 3
-      device: auto
-    combined:                # one fit per replicate of its RBF set (3)
-      n_observables: 200     # Table I
-      k: 20
-      gamma_rbf: 0.1
+    combined:                # one fit per replicate of its RBF set (3); 200 observables
       windows_per_epoch: 4096
       max_epochs: 20
-      device: auto
   peg_wide:
     stride: 5
     freeze: {}
-    dmd: {ridge: 1.0e-10}
-    knn: {k: 5}
-    poly: {degree: 3, ridge: 1.0e-10}
-    rbf: {ridge: 1.0e-10}
+    dmd: {}
+    knn: {}
+    poly: {}
+    rbf: {}
     rbf_large: {ridge: 1.0e-8}
-    rbf_uniform: {ridge: 1.0e-10}
-    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 10, device: auto}
-    combined: {n_observables: 200, windows_per_epoch: 4096, max_epochs: 10, device: auto}
+    rbf_uniform: {}
+    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 10}
+    combined: {windows_per_epoch: 4096, max_epochs: 10}
+
+control:                     # Koopman MPC through contact, closed loop on the true block
+  block: {}                  # `koop params control.block` lists every setting
 
 evaluate:
   confidence: 0.95           # Student-t and bootstrap intervals over validation drops

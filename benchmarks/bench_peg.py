@@ -33,6 +33,7 @@ import time
 import numba
 import numpy as np
 import scipy
+from reference.peg_dopri import integrate_dopri  # benchmarks/ is the script's folder
 
 from koopcli.systems.peg import Peg, PegConfig, first_two_point_depth, is_inserted
 from koopcli.systems.peg.integrate import integrate_fast, integrate_reference
@@ -92,7 +93,7 @@ def main() -> None:
 
     # Compile (or load from cache) everything before timing.
     integrate_fast(g, p, x0[:1], t[:10], fast_rtol, atol_vec)
-    integrate_fast(g, p, x0[:1], t[:10], fast_rtol, atol_vec, method="dopri5")
+    integrate_dopri(g, p, x0[:1], t[:10], fast_rtol, atol_vec)
     integrate_reference(g, p, x0[:1], t[:10], "LSODA", args.ref_rtol, args.ref_atol)
 
     load = os.getloadavg()
@@ -125,9 +126,7 @@ def main() -> None:
         st_d = np.zeros((args.n, 4), dtype=np.int64)
         run(
             "fast dopri5 at 1/100 of those tolerances",
-            lambda: integrate_fast(
-                g, p, x0, t, fast_rtol * 1e-2, atol_vec * 1e-2, method="dopri5", stats=st_d
-            ),
+            lambda: integrate_dopri(g, p, x0, t, fast_rtol * 1e-2, atol_vec * 1e-2, stats=st_d),
             lambda: float(st_d[:, 0].mean()),
         )
     nf_lf = np.zeros(args.n, dtype=np.int64)

@@ -9,11 +9,12 @@ simulate:
   peg: {n_train: 10, n_val: 4, duration: 0.2, dt: 1.0e-4}
 cluster_rbf:
   block:
-    rbf: {n_centers: 20, eps: 0.6, kmeans_n_init: 1}
-    combined: {n_centers: 8, kmeans_n_init: 1}
+    rbf: {n_centers: 20, eps: 0.6, placement: kmeans, kmeans_n_init: 1}
+    combined: {n_centers: 8, eps: nearest, placement: kmeans, kmeans_n_init: 1}
   peg:
-    rbf: {n_centers: 20, eps: 2.0, kmeans_n_init: 1, replicates: 2}
-    combined: {n_centers: 8, placement: contact, kmeans_n_init: 1, replicates: 2}
+    rbf: {n_centers: 20, eps: 2.0, placement: kmeans, kmeans_n_init: 1, replicates: 2}
+    combined: {n_centers: 8, eps: nearest, placement: contact, kmeans_n_init: 1,
+               replicates: 2}
 train:
   block:
     stride: 1
@@ -37,6 +38,9 @@ train:
           batch_size: 32, device: cpu, replicates: 2}
     combined: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
                batch_size: 32, device: cpu}
+control:
+  block: {n_train: 8, n_val: 2, train_duration: 1.0, n_tasks: 4, n_inside: 2, run_duration: 0.5,
+          pid_kp: [20, 100], pid_ki: [0, 50], pid_kd: [3, 10], pid_n_tasks: 2}
 evaluate:
   horizons: [10, 20]
   n_boot: 200

@@ -7,8 +7,11 @@ A ``KoopError`` becomes one ``error: ...`` line on stderr and exit code 2.
 
 from __future__ import annotations
 
+import errno
+import re
 import sys
 from collections.abc import Callable
+from contextlib import contextmanager
 from functools import wraps
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -22,16 +25,22 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     no_args_is_help=True,
+    # plain help: rich's help renderer alone costs more start-up time than koop itself
+    rich_markup_mode=None,
 )
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 ParamsOpt = Annotated[Path, typer.Option("--params", "-p", help="params file")]
 SystemOpt = Annotated[
-    str, typer.Option("--system", "-s", help="study entry (a key of `systems` in params.yaml)")
+    str,
+    typer.Option("--system", "-s",
+                 help="study entry (a key of `systems` in params.yaml; `koop list` shows them)"),
 ]
 ModelOpt = Annotated[
-    str, typer.Option("--model", "-m", help="model family (listed in `models` or `rbf_models`)")
+    str,
+    typer.Option("--model", "-m",
+                 help="model family (in `models` or `rbf_models`; `koop list` shows all)"),
 ]
 DataOpt = Annotated[Path, typer.Option("--data-dir", help="root of the default artefact paths")]
 PathOpt = Annotated[Path | None, typer.Option(help="override the default path")]
@@ -41,6 +50,25 @@ def _fail(message: str) -> None:
     for line in message.splitlines() or [message]:
         print(f"error: {line}", file=sys.stderr)
     raise typer.Exit(2)
+
+
+_TEMP_SIBLING = re.compile(r"\.([^/]+)\.(?:tmp|old)-[0-9a-f]{8}")
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OS error: the artefact it concerns (not its temporary sibling)."""
+    where = str(exc.filename) if exc.filename else "a file koop uses"
+    where = _TEMP_SIBLING.sub(r"\1", where)
+    for part in where.split("/"):  # a path inside an artefact: name the artefact
+        if part.endswith(".zarr"):
+            where = where[: where.index(part) + len(part)]
+            break
+    why = exc.strerror or type(exc).__name__
+    if exc.errno == errno.EISDIR:
+        return f"{where}: is a directory; give a file"
+    if exc.errno == errno.ENOSPC:
+        return f"{where}: {why}; free disk space and rerun"
+    return f"{where}: {why}"
 
 
 def user_errors(func: F) -> F:
@@ -55,14 +83,26 @@ def user_errors(func: F) -> F:
         except KoopError as exc:
             _fail(str(exc))
         except OSError as exc:
-            # unwritable or missing folders, a file where a folder should be, a full disk
-            where = exc.filename or "(a path)"
-            _fail(f"{where}: {exc.strerror or exc}")
+            # writes are translated where they happen (koopcli.io.store); this is the rest
+            _fail(_os_error_line(exc))
         except KeyboardInterrupt:
             print("interrupted; completed artefacts were left as they were", file=sys.stderr)
             raise typer.Exit(130) from None
 
     return wrapper  # type: ignore[return-value]
+
+
+@contextmanager
+def _writing(*outputs: Path) -> Any:
+    """Hold the write lock of every output of a command, so two runs cannot interleave."""
+    from contextlib import ExitStack
+
+    from koopcli.io.store import output_lock
+
+    with ExitStack() as stack:
+        for out in outputs:
+            stack.enter_context(output_lock(out))
+        yield
 
 
 def _load(params: Path, entry: str | None = None, model: str | None = None) -> Any:
@@ -86,17 +126,31 @@ def simulate(
     params: ParamsOpt = Path("params.yaml"),
     data_dir: DataOpt = Path("data"),
     out: PathOpt = None,
+    scheduler: Annotated[str | None, typer.Option(
+        envvar="KOOP_SCHEDULER",
+        help="address of a running dask.distributed scheduler (tcp://host:8786): chunks of "
+        "drops run on its workers, which must see the output path")] = None,
+    workers: Annotated[int, typer.Option(
+        envvar="KOOP_WORKERS", min=0,
+        help="start a local Dask cluster of this many worker processes (0: in process)")] = 0,
 ) -> None:
-    """Simulate train and validation trajectories -> data/<entry>/trajectories.zarr."""
+    """Simulate train and validation trajectories -> data/<entry>/trajectories.zarr.
+
+    Drops are streamed to zarr chunk by chunk; the result is byte-identical in process, on a
+    local cluster (--workers) or on a remote one (--scheduler; see docs/scale.md).
+    """
     from koopcli.io import artefacts as a
     from koopcli.stages import simulate as stage
 
     p = _load(params, system)
     out = out or a.trajectories_path(data_dir, system)
-    summary = stage.run(p, system, out, a.timing_path(data_dir, system, "simulate"))
+    with _writing(out):
+        summary = stage.run(p, system, out, a.timing_path(data_dir, system, "simulate"),
+                            scheduler=scheduler, workers=workers)
     print(
         f"wrote {out}: {summary['n_train']} train + {summary['n_val']} val trajectories, "
-        f"{summary['n_steps']} samples each; {summary['left_domain']} left the domain"
+        f"{summary['n_steps']} samples each; {summary['left_domain']} left the domain "
+        f"({summary['runner']})"
     )
 
 
@@ -116,7 +170,9 @@ def cluster_rbf(
 
     p = _load(params, system, model)
     out = out or a.rbf_path(data_dir, system, model)
-    s = stage.run(p, system, model, trajectories or a.trajectories_path(data_dir, system), out)
+    with _writing(out):
+        s = stage.run(p, system, model, trajectories or a.trajectories_path(data_dir, system),
+                      out)
     eps = ", ".join(f"{e:.3g}" for e in s["eps"])
     print(f"wrote {out}: {s['replicates']} set(s) of {s['n']} RBFs (eps {eps})")
 
@@ -142,16 +198,17 @@ def train(
     out = out or a.model_path(data_dir, system, model)
     if rbf is None and get_model(model).uses_rbf:
         rbf = a.rbf_path(data_dir, system, model)
-    s = stage.run(
-        p,
-        system,
-        model,
-        trajectories or a.trajectories_path(data_dir, system),
-        rbf,
-        out,
-        history or a.history_path(data_dir, system, model),
-        a.timing_path(data_dir, system, f"train-{model}"),
-    )
+    with _writing(out):  # the checkpoint beside ``out`` too
+        s = stage.run(
+            p,
+            system,
+            model,
+            trajectories or a.trajectories_path(data_dir, system),
+            rbf,
+            out,
+            history or a.history_path(data_dir, system, model),
+            a.timing_path(data_dir, system, f"train-{model}"),
+        )
     radius = ", ".join("n/a" if r is None else f"{r:.4f}" for r in s["spectral_radius"])
     print(f"wrote {out}: {s['members']} member(s), lifted dimension {s['n_lift']}, spectral "
           f"radius {radius}, fit {s['fit_seconds']:.1f} s")
@@ -173,15 +230,17 @@ def evaluate(
 
     p = _load(params, system)
     metrics = metrics or a.metrics_path(data_dir, system)
-    summary = stage.run(
-        p,
-        system,
-        data_dir,
-        trajectories or a.trajectories_path(data_dir, system),
-        out or a.eval_path(data_dir, system),
-        metrics,
-        a.timing_path(data_dir, system, "evaluate"),
-    )
+    out = out or a.eval_path(data_dir, system)
+    with _writing(out, metrics):
+        summary = stage.run(
+            p,
+            system,
+            data_dir,
+            trajectories or a.trajectories_path(data_dir, system),
+            out,
+            metrics,
+            a.timing_path(data_dir, system, "evaluate"),
+        )
     best = sorted(
         (v["pose_nrmse"][stage.TO_END]["mean"], k)
         for k, v in summary["models"].items()
@@ -209,6 +268,111 @@ def report(
     p = _load(params)
     written = stage.run(p, data_dir, out_dir)
     print("wrote " + ", ".join(str(w) for w in written))
+
+
+@app.command("sweep-report")
+@user_errors
+def sweep_report(
+    name: Annotated[str, typer.Option(help="sweep name: the folder under data/sweeps/")] = "sweep",
+    entry: Annotated[str, typer.Option(help="study entry whose metrics.json is read")] = "block",
+    out: Annotated[
+        Path | None, typer.Option(help="output folder (default data/sweeps/<name>)")
+    ] = None,
+    exp_json: Annotated[Path | None, typer.Option(
+        help="saved output of `dvc exp show --json` (default: run it here)")] = None,
+    metric: Annotated[str, typer.Option(help="pose_nrmse or nrmse")] = "pose_nrmse",
+    horizon: Annotated[str, typer.Option(help="horizon key: to_end, h10, ...")] = "to_end",
+    model: Annotated[list[str] | None, typer.Option(help="only these models (repeat)")] = None,
+) -> None:
+    """Collect a DVC experiment sweep into error vs lifted dimension (JSON, CSV, PNG)."""
+    from koopcli import sweep
+
+    folder = out or sweep.SWEEPS_DIR / name
+    summary, written = sweep.run(Path.cwd(), entry, name, folder, exp_json, metric, horizon,
+                                 model or None)
+    skipped = f", {len(summary.skipped)} skipped" if summary.skipped else ""
+    print(f"wrote {', '.join(str(w) for w in written)}: {len(summary.experiments)} "
+          f"experiments{skipped}; swept {', '.join(summary.swept) or 'nothing'}")
+
+
+@app.command()
+@user_errors
+def control(
+    system: SystemOpt = "block",
+    params: ParamsOpt = Path("params.yaml"),
+    data_dir: DataOpt = Path("data"),
+    rbf: PathOpt = None,
+    out_dir: PathOpt = None,
+    metrics: PathOpt = None,
+) -> None:
+    """Koopman MPC vs PID and NMPC in closed loop -> data/<entry>/control/, control_metrics."""
+    from koopcli.io import artefacts as a
+    from koopcli.stages import control as stage
+
+    p = _load(params, system)
+    cfg = p.control(system)
+    out_dir = out_dir or stage.control_dir(data_dir, system)
+    metrics = metrics or stage.control_metrics_path(data_dir, system)
+    with _writing(out_dir, metrics):
+        s = stage.run(p, system, rbf or a.rbf_path(data_dir, system, cfg.rbf_model), out_dir,
+                      metrics, a.timing_path(data_dir, system, "control"))
+    rows = []
+    for name, block in s["metrics"]["controllers"].items():
+        every = block["subsets"]["all"]
+        rows.append(f"{name} success {every['success']['n']}/{every['n_tasks']}, final error "
+                    f"{every['final_error']['mean'] * 1e3:.1f} mm, solve median "
+                    f"{s['solve_times'][name]['median_s'] * 1e3:.3g} ms")
+    print(f"wrote {out_dir}, {metrics}: " + "; ".join(rows))
+
+
+@app.command("params")
+@user_errors
+def params_(
+    params: ParamsOpt = Path("params.yaml"),
+    section: Annotated[str | None, typer.Argument(
+        help="a dotted section to show, e.g. train.peg.dkn")] = None,
+) -> None:
+    """Every param a stage reads, resolved: params.yaml plus the code defaults it leaves out.
+
+    A key shown here but absent from params.yaml is swept with a leading +, as in
+    `dvc exp run -S '+train.peg.dkn.lr=3e-4'`.
+    """
+    import yaml
+
+    from koopcli.errors import ParamsError
+
+    node: Any = _load(params).resolved()
+    for part in section.split(".") if section else []:
+        if not isinstance(node, dict) or part not in node:
+            raise ParamsError(f"{section}: no such section in the resolved params")
+        node = node[part]
+    print(yaml.safe_dump(node, sort_keys=False, default_flow_style=None).rstrip())
+
+
+@app.command("list")
+@user_errors
+def list_(params: ParamsOpt = Path("params.yaml")) -> None:
+    """The registries (systems, dictionaries, models) and the study entries of the params."""
+    from koopcli.models import MODELS
+    from koopcli.observables import DICTIONARIES
+    from koopcli.systems import SYSTEMS
+
+    def first_line(obj: Any) -> str:
+        return (obj.__doc__ or "").strip().splitlines()[0] if obj.__doc__ else ""
+
+    print("systems (simulate.<entry> picks one through `systems`):")
+    for name, cls in SYSTEMS.items():
+        print(f"  {name:<12} {first_line(cls)}")
+    print("dictionaries (observables a lift is built from):")
+    for name, cls in DICTIONARIES.items():
+        print(f"  {name:<12} {first_line(cls)}")
+    print("models (`models`, or `rbf_models` for those that lift with an RBF set):")
+    for name, spec in MODELS.items():
+        print(f"  {name:<12} {spec.role:<9} {spec.description}")
+    if params.is_file():
+        p = _load(params)
+        entries = ", ".join(f"{k} ({v})" for k, v in p.systems.items())
+        print(f"study in {params}: entries {entries}; models {', '.join(p.all_models)}")
 
 
 def main() -> None:

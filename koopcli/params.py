@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from koopcli.control.config import ControlConfig
 from koopcli.errors import ParamsError
 from koopcli.models import MODELS
 from koopcli.observables.rbf import RbfConfig
@@ -68,6 +69,10 @@ class TopLevel(_Strict):
     train: dict[str, dict[str, Any]]
     evaluate: EvaluateConfig = Field(default_factory=EvaluateConfig)
     report: ReportConfig = Field(default_factory=ReportConfig)
+    control: dict[str, ControlConfig] = Field(
+        default_factory=dict,
+        description="closed-loop control stage per entry whose system takes an input",
+    )
 
 
 @dataclass(frozen=True)
@@ -124,8 +129,32 @@ class Params:
     def stride(self, entry: str) -> int:
         return self.strides[_entry(self, entry)]
 
+    def control(self, entry: str) -> ControlConfig:
+        if _entry(self, entry) not in self.top.control:
+            raise ParamsError(f"control.{entry}: missing; add `control: {{{entry}: {{}}}}` "
+                              "to the params file to take the defaults")
+        return self.top.control[entry]
+
     def dump(self) -> dict[str, Any]:
         return self.top.model_dump(mode="json")
+
+    def resolved(self) -> dict[str, Any]:
+        """Every key a stage reads, with the code default where params.yaml is silent."""
+        top = self.dump()
+        return {
+            "seed": top["seed"],
+            "systems": top["systems"],
+            "models": top["models"],
+            "rbf_models": top["rbf_models"],
+            "simulate": {e: dump(c) for e, c in self.simulate.items()},
+            "cluster_rbf": {e: {m: dump(c) for m, c in sets.items()}
+                            for e, sets in self.rbf_sets.items()},
+            "train": {e: {"stride": self.strides[e], **{m: dump(c) for m, c in models.items()}}
+                      for e, models in self.train.items()},
+            "evaluate": top["evaluate"],
+            "report": top["report"],
+            "control": {e: dump(c) for e, c in self.top.control.items()},
+        }
 
 
 def _entry(params: Params, entry: str) -> str:
@@ -246,6 +275,13 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
         for key in section:
             errors.append(f"{source}: train.{entry}.{key}: not a model of the study "
                           f"({', '.join((*top.models, *top.rbf_models))}) nor 'stride'")
+    for entry in top.control:
+        module = top.systems.get(entry)
+        if module is None:
+            errors.append(f"{source}: control.{entry}: {entry!r} is not in systems")
+        elif module in SYSTEMS and not hasattr(SYSTEMS[module], "simulate_input"):
+            errors.append(f"{source}: control.{entry}: system {module!r} takes no input; "
+                          "control runs only on systems with one (block)")
     for section_name in ("simulate", "train", "cluster_rbf"):
         for entry in getattr(top, section_name):
             if entry not in top.systems:

@@ -24,7 +24,7 @@ def tiny_params_dict() -> dict[str, Any]:
         "simulate": {"block": {"n_train": 10, "n_val": 4, "duration": 1.0, "dt": 0.01}},
         "cluster_rbf": {
             "block": {
-                "rbf": {"n_centers": 12, "eps": 0.6, "kmeans_n_init": 1},
+                "rbf": {"n_centers": 12, "eps": 0.6, "placement": "kmeans", "kmeans_n_init": 1},
                 "rbf_uniform": {"n_centers": 12, "eps": 0.6, "placement": "uniform"},
             }
         },

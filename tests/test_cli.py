@@ -373,7 +373,8 @@ def peg_params_dict() -> dict:
         "simulate": {"peg": {"n_train": 6, "n_val": 3, "duration": 0.2, "dt": 1e-4}},
         "cluster_rbf": {
             "peg": {
-                "rbf": {"n_centers": 6, "placement": "contact", "kmeans_n_init": 1, "replicates": 2}
+                "rbf": {"n_centers": 6, "eps": "nearest", "placement": "contact",
+                        "kmeans_n_init": 1, "replicates": 2}
             }
         },
         "train": {"peg": {"stride": 5, "freeze": {}, "dmd": {}, "rbf": {"ridge": 1e-8}}},
@@ -430,11 +431,13 @@ def test_more_rbf_centres_than_samples_exit_2(tiny_study: Study, tmp_path: Path)
 
 def test_stride_longer_than_every_task_window_exit_2(tmp_path: Path) -> None:
     from koopcli.io.artefacts import Split, write_trajectories
-    from koopcli.params import dump
+    from koopcli.params import dump, parse_params
+    from koopcli.stages.freshness import simulation_fingerprint
     from koopcli.systems.block import BlockConfig
 
     raw = tiny_params_dict()
     raw["train"]["block"]["stride"] = 5
+    raw["simulate"]["block"] = {"n_train": 4, "n_val": 4, "duration": 0.4, "dt": 0.01}
     params = write_params(tmp_path / "params.yaml", raw)
     t = np.arange(41) * 0.01
     x = np.random.default_rng(0).normal(size=(4, 41, 2))
@@ -452,7 +455,7 @@ def test_stride_longer_than_every_task_window_exit_2(tmp_path: Path) -> None:
             "state_units": ["m", "m/s"],
             "dt": 0.01,
             "params": dump(config),
-            "fingerprint": "f",
+            "fingerprint": simulation_fingerprint(parse_params(raw), "block"),
         },
     )
     result = koop("train", "--model", "dmd", "--params", params, "--data-dir", tmp_path / "data")

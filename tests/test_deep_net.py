@@ -56,7 +56,7 @@ def test_importing_the_models_does_not_import_torch():
 @pytest.mark.parametrize("name", sorted(ACTIVATIONS))
 def test_numpy_activations_match_torch(name):
     torch = pytest.importorskip("torch")
-    from koopcli.models.deep_train import TORCH_ACTIVATIONS
+    from koopcli.models.deep_net import TORCH_ACTIVATIONS
 
     a = np.concatenate([np.linspace(-30, 30, 601), [-1e-8, 0.0, 1e-8, 19.999, 20.001]])
     expected = TORCH_ACTIVATIONS[name]()(torch.as_tensor(a, dtype=torch.float64)).numpy()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,17 +13,14 @@ torch = pytest.importorskip("torch")
 from koopcli.errors import TrainingDivergedError  # noqa: E402
 from koopcli.models.base import FitContext, LinearKoopman, TrainingSet  # noqa: E402
 from koopcli.models.combined import Combined, CombinedConfig  # noqa: E402
-from koopcli.models.deep_train import (  # noqa: E402
-    DeepKoopmanNet,
-    LossWeights,
-    WindowSampler,
-    multistep_loss,
-    net_from_model,
-)
+from koopcli.models.deep_loss import LossWeights, multistep_loss  # noqa: E402
+from koopcli.models.deep_net import DeepKoopmanNet  # noqa: E402
+from koopcli.models.deep_windows import WindowSampler  # noqa: E402
 from koopcli.models.dkn import Dkn, DknConfig  # noqa: E402
 from koopcli.observables import Concat  # noqa: E402
 from koopcli.observables.encoder import EncoderLift  # noqa: E402
 from koopcli.observables.rbf import RbfLift, StateScaling  # noqa: E402
+from tests.deep_helpers import net_from_model  # noqa: E402
 
 # A fit small enough for a test: seconds on 2 cores.
 TINY = dict(
@@ -353,3 +351,65 @@ def test_fit_trains_only_inside_the_task_windows(block_data):
         fit = Dkn(cfg).fit(TrainingSet(x, length), FitContext(seed=0))
     assert np.all(np.isfinite(fit.model.K))
     assert all(np.isfinite(v) for v in fit.history["train_loss"])
+
+
+def test_a_full_disk_keeps_the_previous_checkpoint_and_names_the_file(tmp_path, monkeypatch):
+    import errno
+
+    from koopcli.errors import ArtefactError
+    from koopcli.models import deep_checkpoint
+
+    path = deep_checkpoint.checkpoint_path(tmp_path, "dkn")
+    deep_checkpoint.save_checkpoint(path, {"epoch": 1})
+    before = path.read_bytes()
+
+    def full_disk(obj, f, *args, **kwargs):
+        Path(f).write_bytes(b"half a checkpoint")  # a partial write, then the disk is full
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(deep_checkpoint.torch, "save", full_disk)
+    with pytest.raises(ArtefactError) as info:
+        deep_checkpoint.save_checkpoint(path, {"epoch": 2})
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message and ".tmp" not in message
+    assert "No space left on device" in message and "free disk space and rerun" in message
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+    assert path.read_bytes() == before
+    monkeypatch.undo()
+    assert torch.load(path, weights_only=True) == {"epoch": 1}
+
+
+def test_checkpoint_torch_write_failure_is_one_error(tmp_path, monkeypatch):
+    from koopcli.models import deep_checkpoint
+
+    path = deep_checkpoint.checkpoint_path(tmp_path, "dkn")
+
+    def torn(obj, f, *args, **kwargs):
+        Path(f).write_bytes(b"half")
+        raise RuntimeError("[enforce fail at inline_container.cc] PytorchStreamWriter failed "
+                           "writing file data/0: file write failed")
+
+    monkeypatch.setattr(deep_checkpoint.torch, "save", torn)
+    from koopcli.errors import ArtefactError
+
+    with pytest.raises(ArtefactError, match="check the free disk space and rerun"):
+        deep_checkpoint.save_checkpoint(path, {"epoch": 2})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_checkpoint_temporary_files_are_unique(tmp_path, monkeypatch):
+    from koopcli.models import deep_checkpoint
+
+    seen = []
+    save = torch.save
+
+    def spy(obj, f, *args, **kwargs):
+        seen.append(Path(f))
+        return save(obj, f, *args, **kwargs)
+
+    monkeypatch.setattr(deep_checkpoint.torch, "save", spy)
+    path = deep_checkpoint.checkpoint_path(tmp_path, "combined")
+    deep_checkpoint.save_checkpoint(path, {"epoch": 1})
+    deep_checkpoint.save_checkpoint(path, {"epoch": 2})
+    assert len(set(seen)) == 2 and all(p.parent == path.parent and p != path for p in seen)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]

@@ -82,7 +82,9 @@ def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[lis
 
 
 def test_stage_names() -> None:
-    assert set(STAGES) == {"simulate", "cluster-rbf", "train-rbf", "train", "evaluate", "report"}
+    assert set(STAGES) == {
+        "simulate", "cluster-rbf", "train-rbf", "train", "evaluate", "control", "report"
+    }
 
 
 def test_train_without_rbf_has_no_rbf_dependency() -> None:

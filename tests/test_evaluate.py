@@ -16,6 +16,7 @@ from koopcli.io.artefacts import Split, write_trajectories
 from koopcli.params import dump, parse_params
 from koopcli.stages import evaluate, train
 from koopcli.stages.evaluate import TO_END, horizon_keys, per_drop_rms
+from koopcli.stages.freshness import simulation_fingerprint
 from koopcli.systems.block import BlockConfig
 
 
@@ -102,7 +103,7 @@ def exact_study(tmp_path: Path):
             "state_units": ["m", "m/s"],
             "dt": 0.01,
             "params": dump(BlockConfig(n_train=10, n_val=4, duration=0.4, dt=0.01)),
-            "fingerprint": "hand-made",
+            "fingerprint": simulation_fingerprint(params, "block"),  # current for params
         },
     )
     for model in ("dmd", "freeze"):

@@ -55,13 +55,13 @@ def test_failed_write_leaves_previous_artefact(tmp_path: Path) -> None:
     def explode(*args, **kwargs):
         raise Boom
 
-    original = store._write_tree
-    store._write_tree = explode
+    original = store.GroupWriter.put_tree
+    store.GroupWriter.put_tree = explode
     try:
         with pytest.raises(Boom):
             write_small(path, 9.0)
     finally:
-        store._write_tree = original
+        store.GroupWriter.put_tree = original
     assert np.all(read_trajectories(path, "block").train.x == 1.0)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["trajectories.zarr"]
 
@@ -108,10 +108,8 @@ def test_garbage_directory_is_not_a_zarr_group(tmp_path: Path) -> None:
 
 
 def test_chunks_stay_few_for_big_arrays() -> None:
-    big = np.zeros((1000, 4001, 6))
-    chunks = store._chunks(big)
-    n_chunks = np.prod([-(-s // c) for s, c in zip(big.shape, chunks, strict=True)])
-    assert n_chunks <= 8
+    rows = store._chunk_rows((1000, 4001, 6), 8)
+    assert -(-1000 // rows) <= 8
 
 
 def test_default_paths() -> None:
@@ -242,7 +240,26 @@ def test_model_artefact_checks(tmp_path: Path) -> None:
         a.read_model(tmp_path / "none.zarr", "block", "dmd")
 
 
-def test_require_fresh() -> None:
-    a.require_fresh("m.zarr", "trajectories", "abc", "abc")
-    with pytest.raises(ArtefactError, match="m.zarr: stale"):
-        a.require_fresh("m.zarr", "trajectories", "abc", "abd")
+def test_trajectories_keep_nan_labels_and_read_lazily(tmp_path: Path) -> None:
+    # a drop without a two-point contact has a NaN insertion depth: stored, not refused
+    path = tmp_path / "trajectories.zarr"
+    t = np.arange(5) * 0.1
+    x = np.arange(3 * 5 * 2, dtype=np.float64).reshape(3, 5, 2)
+    depth = np.array([0.01, np.nan, 0.02])
+    split = Split(t=t, x=x, per_sample={"contact": np.zeros((3, 5), np.int8)},
+                  per_trajectory={"insertion_depth": depth,
+                                  "task_end": np.array([4, 2, 0], dtype=np.int64)})
+    attrs = {"system": "block", "entry": "block", "state_names": ["x", "xdot"],
+             "state_units": ["m", "m/s"], "dt": 0.1, "params": {}, "fingerprint": "abc"}
+    write_trajectories(path, split, split, attrs)
+    eager = read_trajectories(path, "block")
+    assert np.array_equal(eager.train.per_trajectory["insertion_depth"], depth, equal_nan=True)
+    lazy = read_trajectories(path, "block", lazy=True)
+    assert lazy.train.shape == eager.train.shape == (3, 5, 2)
+    assert np.array_equal(np.concatenate(list(lazy.train.blocks())), x)
+    strided_lazy, strided = lazy.train.strided(2), eager.train.strided(2)
+    assert np.array_equal(strided_lazy.length(), strided.length())
+    assert np.array_equal(np.concatenate(list(strided_lazy.blocks())), strided.x)
+    assert np.array_equal(lazy.train.per_sample["contact"][...], split.per_sample["contact"])
+    with pytest.raises(ArtefactError, match="wrong_entry|holds study entry"):
+        read_trajectories(path, "wrong_entry", lazy=True)

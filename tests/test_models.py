@@ -53,7 +53,7 @@ def training() -> TrainingSet:
 
 @pytest.fixture(scope="module")
 def rbf(training: TrainingSet) -> RbfLift:
-    return Rbf(RbfConfig(n_centers=5, kmeans_n_init=1)).fit(
+    return Rbf(RbfConfig(n_centers=5, eps="nearest", placement="kmeans", kmeans_n_init=1)).fit(
         training.samples(), np.random.default_rng(0), training.focus_samples()
     )
 

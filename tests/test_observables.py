@@ -43,7 +43,7 @@ N_STATE = 3
 
 # Small settings per dictionary; a dictionary not listed here must fit with its defaults.
 SMALL_CONFIGS: dict[str, dict] = {
-    "rbf": {"n_centers": 6, "kmeans_n_init": 1},
+    "rbf": {"n_centers": 6, "eps": "nearest", "placement": "kmeans", "kmeans_n_init": 1},
     "polynomial": {"degree": 3},
 }
 

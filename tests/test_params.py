@@ -51,6 +51,73 @@ def test_shipped_params_cover_every_key_dvc_declares(path: Path) -> None:
             assert model in raw["cluster_rbf"][entry], f"cluster_rbf.{entry}.{model} missing"
 
 
+def test_shipped_model_blocks_do_not_repeat_the_code_defaults() -> None:
+    """One source of defaults: a train.<entry>.<model> key in params.yaml is a choice of
+    the study (it differs from the Config's default); the rest comes from the code and
+    `koop params` shows it. (simulate.<entry> is the physical record and lists every key;
+    an RBF set's n_centers, eps and placement have no default.)"""
+    raw = yaml.safe_load(SHIPPED[0].read_text())
+    repeats = []
+    for entry, section in raw["train"].items():
+        for model, block in section.items():
+            if model == "stride":
+                continue
+            default = MODELS[model].estimator.Config()
+            repeats += [f"train.{entry}.{model}.{key}" for key, value in (block or {}).items()
+                        if getattr(default, key) == getattr(
+                            type(default).model_validate({key: value}), key)]
+    assert not repeats, f"these repeat the code default; drop them: {repeats}"
+
+
+def _leaves(tree: dict, prefix: tuple = ()) -> list[tuple[tuple, Any]]:
+    out = []
+    for key, value in tree.items():
+        if isinstance(value, dict) and value:
+            out += _leaves(value, (*prefix, key))
+        elif not isinstance(value, dict):
+            out.append(((*prefix, key), value))
+    return out
+
+
+def _has(tree: Any, path: tuple) -> bool:
+    for key in path:
+        if not isinstance(tree, dict) or key not in tree:
+            return False
+        tree = tree[key]
+    return True
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_dvc_exp_run_set_reaches_every_key(path: Path, tmp_path: Path) -> None:
+    """`dvc exp run -S` applies its overrides with DVC's own hydra code: every key a stage
+    reads takes one, as `key=value` where params.yaml lists it, `+key=value` where the
+    code default fills it in, and the override lands in the validated params."""
+    from dvc.utils.hydra import apply_overrides
+
+    copy_path = tmp_path / "params.yaml"
+    copy_path.write_text(path.read_text())
+    raw = yaml.safe_load(path.read_text())
+    leaves = [(k, v) for k, v in _leaves(load_params(path).resolved())
+              if k[0] in ("simulate", "cluster_rbf", "train", "evaluate", "report")]
+    assert len(leaves) > 50
+    overrides = []
+    for key, value in leaves:
+        text = "null" if value is None else yaml.safe_dump(value, default_flow_style=True)
+        text = text.strip().removesuffix("...").strip()
+        overrides.append(f"{'' if _has(raw, key) else '+'}{'.'.join(key)}={text}")
+    apply_overrides(copy_path, overrides)
+    after = yaml.safe_load(copy_path.read_text())
+    for key, _ in leaves:
+        assert _has(after, key), ".".join(key)
+    assert load_params(copy_path).resolved() == load_params(path).resolved()
+    # and a changed value arrives where the stage reads it
+    copy_path.write_text(path.read_text())
+    apply_overrides(copy_path, ["+train.block.dkn.lr=0.0003", "evaluate.n_boot=321"])
+    changed = load_params(copy_path)
+    assert changed.model_config_for("block", "dkn").lr == 0.0003
+    assert changed.evaluate.n_boot == 321
+
+
 def test_tiny_params_validate() -> None:
     params = parse_params(tiny_params_dict())
     assert isinstance(params, Params)

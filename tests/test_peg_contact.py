@@ -21,9 +21,9 @@ from koopcli.systems.peg import (
     penetration_depth,
     two_point_contact,
 )
-from koopcli.systems.peg.contact import _rhs
-from koopcli.systems.peg.jacobian import _rhs_jac
-from tests.peg_support import fd_jacobian
+from koopcli.systems.peg.contact import rhs
+from koopcli.systems.peg.jacobian import rhs_jacobian
+from tests.peg_helpers import fd_jacobian
 
 GEO = PegGeometry()
 W, L = GEO.peg_width, GEO.peg_length
@@ -213,8 +213,8 @@ def test_analytic_jacobian_matches_finite_differences(drops, model):
     f, jac, f_ref = np.empty(6), np.empty((6, 6)), np.empty(6)
     for i, k in idx[rng.choice(len(idx), size=300, replace=False)]:
         y = drops.x[i, k]
-        _rhs_jac(g, p, y, f, jac)
-        _rhs(g, p, y, f_ref)
+        rhs_jacobian(g, p, y, f, jac)
+        rhs(g, p, y, f_ref)
         np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-9)
         fd = fd_jacobian(g, p, y)
         scale = np.abs(fd).max(axis=1, keepdims=True) + 1.0

@@ -17,6 +17,7 @@ from koopcli.systems.peg import (
     state_derivative,
 )
 from koopcli.systems.peg.integrate import integrate_fast
+from tests.peg_helpers import integrate_dopri
 
 GEO = PegGeometry()
 A = GEO.half_hole
@@ -160,7 +161,7 @@ def test_dopri5_agrees_with_rosenbrock(drops):
     peg, x0, res = drops
     g = peg.geometry.as_array()
     p = peg.physics.as_array(peg.geometry)
-    x = integrate_fast(g, p, x0[:2], res.t, 1e-10, 1e-12, method="dopri5")
+    x = integrate_dopri(g, p, x0[:2], res.t, 1e-10, 1e-12)
     np.testing.assert_allclose(x[:, :, :2], res.x[:2, :, :2], rtol=0, atol=1e-6)
 
 

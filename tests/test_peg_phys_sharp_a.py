@@ -16,10 +16,10 @@ from koopcli.systems.peg import (
     mechanical_energy,
     signed_distance,
 )
-from koopcli.systems.peg.contact import _rhs
-from koopcli.systems.peg.jacobian import _rhs_jac
-from koopcli.systems.peg.rodas import _feature_length
-from tests.peg_support import fd_jacobian
+from koopcli.systems.peg.contact import rhs
+from koopcli.systems.peg.jacobian import rhs_jacobian
+from koopcli.systems.peg.rodas import feature_length
+from tests.peg_helpers import fd_jacobian
 
 SHARP = PegGeometry(radius_a=0.0)
 W, L = SHARP.peg_width, SHARP.peg_length
@@ -70,9 +70,9 @@ def test_sharp_a_geometry():
 
 
 def test_step_limit_does_not_depend_on_a_sharp_a():
-    assert _feature_length(SHARP.as_array()) == SHARP.side_fade
-    assert _feature_length(PegGeometry(radius_a=1e-4).as_array()) == 1e-4
-    assert _feature_length(PegGeometry(radius_c=1e-4, side_fade=5e-4).as_array()) == 1e-4
+    assert feature_length(SHARP.as_array()) == SHARP.side_fade
+    assert feature_length(PegGeometry(radius_a=1e-4).as_array()) == 1e-4
+    assert feature_length(PegGeometry(radius_c=1e-4, side_fade=5e-4).as_array()) == 1e-4
 
 
 def test_vertex_pushes_into_a_flat_side_with_k_d():
@@ -80,7 +80,7 @@ def test_vertex_pushes_into_a_flat_side_with_k_d():
     d = 1e-5
     y = vertex_under_bottom_face(5e-3, -d)
     f = np.empty(6)
-    _rhs(SHARP.as_array(), phys.as_array(SHARP), y, f)
+    rhs(SHARP.as_array(), phys.as_array(SHARP), y, f)
     force = _rot(y[2]).T @ (phys.mass * np.array([f[3], f[4] + phys.gravity]))
     # Up the peg axis (the bottom face's inward normal), k d, nothing along the face.
     np.testing.assert_allclose(force, [0.0, phys.stiffness * d], rtol=1e-9, atol=1e-9)
@@ -102,8 +102,8 @@ def test_jacobian_near_a_sharp_a(model, u, gap):
     y = vertex_under_bottom_face(u, gap)
     y[3:] = [1.5e-3, -2e-3, 0.04]  # slipping slower than v_eps: tanh not saturated
     f, jac, f_ref = np.empty(6), np.empty((6, 6)), np.empty(6)
-    _rhs_jac(g, p, y, f, jac)
-    _rhs(g, p, y, f_ref)
+    rhs_jacobian(g, p, y, f, jac)
+    rhs(g, p, y, f_ref)
     np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-9)
     assert np.any(jac[3:] != 0.0)
     fd = fd_jacobian(g, p, y)

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from koopcli.systems.peg import PegGeometry, PegPhysics, signed_distance, state_derivative
-from koopcli.systems.peg.contact import _rhs
-from koopcli.systems.peg.jacobian import _rhs_jac
-from tests.peg_support import fd_jacobian
+from koopcli.systems.peg.contact import rhs
+from koopcli.systems.peg.jacobian import rhs_jacobian
+from tests.peg_helpers import fd_jacobian
 
 GEO = PegGeometry()
 PHYS = PegPhysics()
@@ -118,8 +118,8 @@ def _check_jacobian(geo: PegGeometry, phys: PegPhysics, y: np.ndarray) -> None:
     g = geo.as_array()
     p = phys.as_array(geo)
     f, jac, f_ref = np.empty(6), np.empty((6, 6)), np.empty(6)
-    _rhs_jac(g, p, y, f, jac)
-    _rhs(g, p, y, f_ref)
+    rhs_jacobian(g, p, y, f, jac)
+    rhs(g, p, y, f_ref)
     np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-9)
     assert np.any(jac[3:] != 0.0)  # in contact
     fd = fd_jacobian(g, p, y)

@@ -97,7 +97,7 @@ def test_contact_placement_clusters_only_the_focus_samples() -> None:
     assert np.all(np.linalg.norm(lift.centers - 5.0, axis=1) < 1.0)
     # ...while the scaling is fitted on every sample, not only the focus ones
     np.testing.assert_allclose(lift.scaling.mean, x.mean(0))
-    kmeans = Rbf(RbfConfig(n_centers=5, eps=1.0, kmeans_n_init=1)).fit(
+    kmeans = Rbf(RbfConfig(n_centers=5, eps=1.0, placement="kmeans", kmeans_n_init=1)).fit(
         x, np.random.default_rng(0), focus
     )
     assert np.sum(np.linalg.norm(kmeans.centers, axis=1) < 1.0) >= 2
@@ -107,7 +107,9 @@ def test_contact_placement_clusters_only_the_focus_samples() -> None:
 def test_contact_placement_without_focus_samples_is_refused(focus) -> None:
     x, _ = two_blobs()
     with pytest.raises(ValueError, match="no samples in contact"):
-        Rbf(RbfConfig(n_centers=3, placement="contact")).fit(x, np.random.default_rng(0), focus)
+        Rbf(RbfConfig(n_centers=3, eps=1.0, placement="contact")).fit(
+            x, np.random.default_rng(0), focus
+        )
 
 
 def test_uniform_placement_stays_in_the_data_box() -> None:
@@ -121,7 +123,8 @@ def test_uniform_placement_stays_in_the_data_box() -> None:
 
 def test_fit_is_seeded_by_the_generator_and_replicates_differ() -> None:
     x, _ = two_blobs()
-    cfg = RbfConfig(n_centers=8, eps="nearest", kmeans_n_init=1, max_samples=200)
+    cfg = RbfConfig(n_centers=8, eps="nearest", placement="kmeans", kmeans_n_init=1,
+                    max_samples=200)
     a = Rbf(cfg).fit(x, np.random.default_rng(1))
     b = Rbf(cfg).fit(x, np.random.default_rng(1))
     c = Rbf(cfg).fit(x, np.random.default_rng(2))
@@ -135,7 +138,9 @@ def test_fit_is_seeded_by_the_generator_and_replicates_differ() -> None:
 def test_more_centres_than_samples_is_a_value_error() -> None:
     x = np.random.default_rng(0).normal(size=(5, 2))
     with pytest.raises(ValueError, match="more than the 5 samples"):
-        Rbf(RbfConfig(n_centers=6)).fit(x, np.random.default_rng(0))
+        Rbf(RbfConfig(n_centers=6, eps=1.0, placement="kmeans")).fit(
+            x, np.random.default_rng(0)
+        )
 
 
 @pytest.mark.parametrize(
@@ -150,8 +155,18 @@ def test_more_centres_than_samples_is_a_value_error() -> None:
     ],
 )
 def test_rbf_config_refuses_bad_settings(bad: dict) -> None:
+    valid = {"n_centers": 4, "eps": 1.0, "placement": "kmeans"}
+    RbfConfig(**valid)
     with pytest.raises(ValidationError):
-        RbfConfig(**bad)
+        RbfConfig(**{**valid, **bad})
+
+
+@pytest.mark.parametrize("missing", ["n_centers", "eps", "placement"])
+def test_rbf_config_states_what_defines_the_set(missing: str) -> None:
+    valid = {"n_centers": 4, "eps": 1.0, "placement": "kmeans"}
+    valid.pop(missing)
+    with pytest.raises(ValidationError, match=missing):
+        RbfConfig(**valid)
 
 
 def test_rbf_lift_refuses_inconsistent_arrays() -> None:

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import platform
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,8 +29,9 @@ import numpy as np
 from pydantic import ValidationError
 
 from koopcli.errors import ArtefactError
-from koopcli.io.store import Artefact, open_group, write_file_atomic, write_group
+from koopcli.io.store import Artefact, open_group, open_writer, write_file_atomic, write_group
 from koopcli.models import FITTED, FittedModel
+from koopcli.models.base import ChunkedTrainingSet
 from koopcli.observables import lift_from_arrays
 from koopcli.observables.rbf import RbfLift
 from koopcli.systems import System, get_system
@@ -80,6 +82,22 @@ def write_timing(path: Path, facts: dict[str, Any]) -> None:
 # --- trajectories -------------------------------------------------------------------
 
 
+def _strided_per_trajectory(per_trajectory: dict[str, np.ndarray], stride: int
+                            ) -> dict[str, np.ndarray]:
+    return {
+        k: (np.where(v >= 0, v // stride, v) if k in INDEX_KEYS else v)
+        for k, v in per_trajectory.items()
+    }
+
+
+def _window_length(per_trajectory: dict[str, np.ndarray], n_traj: int, n_steps: int
+                   ) -> np.ndarray:
+    end = per_trajectory.get("task_end")
+    if end is None:
+        return np.full(n_traj, n_steps, dtype=np.int64)
+    return np.minimum(np.asarray(end, dtype=np.int64) + 1, n_steps)
+
+
 @dataclass(frozen=True)
 class Split:
     """One split of a trajectory set; ``x`` is (n_traj, n_steps, n_state)."""
@@ -89,31 +107,76 @@ class Split:
     per_sample: dict[str, np.ndarray] = field(default_factory=dict)
     per_trajectory: dict[str, np.ndarray] = field(default_factory=dict)
 
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(n_traj, n_steps, n_state)."""
+        return tuple(int(n) for n in self.x.shape)  # type: ignore[return-value]
+
     def strided(self, stride: int) -> Split:
         """Every ``stride``-th sample (model step = stride * dt)."""
         return Split(
             t=self.t[::stride],
             x=self.x[:, ::stride],
             per_sample={k: v[:, ::stride] for k, v in self.per_sample.items()},
-            per_trajectory={
-                k: (np.where(v >= 0, v // stride, v) if k in INDEX_KEYS else v)
-                for k, v in self.per_trajectory.items()
-            },
+            per_trajectory=_strided_per_trajectory(self.per_trajectory, stride),
         )
 
     def length(self) -> np.ndarray:
         """Samples of each trajectory inside its task window, (n_traj,) int64."""
-        end = self.per_trajectory.get("task_end")
-        if end is None:
-            return np.full(self.x.shape[0], self.x.shape[1], dtype=np.int64)
-        return np.minimum(np.asarray(end, dtype=np.int64) + 1, self.x.shape[1])
+        return _window_length(self.per_trajectory, self.x.shape[0], self.x.shape[1])
+
+
+@dataclass(frozen=True)
+class LazySplit:
+    """A split whose per-drop arrays stay on disk and are read one zarr chunk at a time.
+
+    ``x`` (n_traj, n_steps_stored, n_state) and the per-sample arrays are digest-checked
+    zarr arrays; ``t`` and the per-trajectory arrays are in memory, already on the stride;
+    ``stride`` is applied to each block as it is read.
+    """
+
+    t: np.ndarray
+    x: Any
+    per_sample: dict[str, Any] = field(default_factory=dict)
+    per_trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+    stride: int = 1
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(n_traj, n_steps, n_state) on the stride."""
+        return int(self.x.shape[0]), int(self.t.shape[0]), int(self.x.shape[2])
+
+    def strided(self, stride: int) -> LazySplit:
+        """Every ``stride``-th sample, as :meth:`Split.strided`."""
+        return LazySplit(
+            t=self.t[::stride],
+            x=self.x,
+            per_sample=self.per_sample,
+            per_trajectory=_strided_per_trajectory(self.per_trajectory, stride),
+            stride=self.stride * stride,
+        )
+
+    def length(self) -> np.ndarray:
+        """Samples of each trajectory inside its task window, (n_traj,) int64."""
+        n_traj, n_steps, _ = self.shape
+        return _window_length(self.per_trajectory, n_traj, n_steps)
+
+    def blocks(self) -> Iterator[np.ndarray]:
+        """``x`` on the stride in consecutive row blocks of one zarr chunk each."""
+        rows = int(self.x.chunks[0])
+        for lo in range(0, self.x.shape[0], rows):
+            yield np.asarray(self.x[lo:lo + rows])[:, ::self.stride]
+
+    def training_set(self) -> ChunkedTrainingSet:
+        """The task windows as a training set read chunk by chunk (no focus mask)."""
+        return ChunkedTrainingSet(self.blocks, self.length(), self.shape[2])
 
 
 @dataclass(frozen=True)
 class TrajectorySet:
     path: Path
-    train: Split
-    val: Split
+    train: Split | LazySplit
+    val: Split | LazySplit
     attrs: dict[str, Any]
 
     @property
@@ -135,23 +198,34 @@ def build_system(data: TrajectorySet) -> System:
         ) from None
 
 
-def _split_tree(split: Split) -> dict[str, Any]:
-    tree: dict[str, Any] = {"t": split.t, "x": split.x}
-    tree.update(split.per_sample)
-    tree.update(split.per_trajectory)
-    return tree
+def trajectory_attrs(
+    attrs: dict[str, Any], per_sample: Any, per_trajectory: Any
+) -> dict[str, Any]:
+    """``attrs`` of a trajectory set plus the names of its per-sample and per-trajectory
+    arrays (what ``read_trajectories`` loads)."""
+    return {**attrs, "per_sample": sorted(per_sample), "per_trajectory": sorted(per_trajectory)}
 
 
 def write_trajectories(path: Path, train: Split, val: Split, attrs: dict[str, Any]) -> None:
-    attrs = {
-        **attrs,
-        "per_sample": sorted(train.per_sample),
-        "per_trajectory": sorted(train.per_trajectory),
-    }
-    write_group(path, "trajectories", {"train": _split_tree(train), "val": _split_tree(val)}, attrs)
+    """Write a trajectory set held in memory (``koop simulate`` streams instead).
+
+    ``x`` and ``t`` must be finite; per-sample and per-trajectory arrays may hold NaN (the
+    insertion depth of a drop without a two-point contact).
+    """
+    with open_writer(path, "trajectories") as writer:
+        for name, split in (("train", train), ("val", val)):
+            writer.put_tree({"t": split.t, "x": split.x}, prefix=f"{name}/")
+            writer.put_tree({**split.per_sample, **split.per_trajectory}, prefix=f"{name}/",
+                            finite=False)
+        writer.attrs.update(trajectory_attrs(attrs, train.per_sample, train.per_trajectory))
 
 
-def read_trajectories(path: Path, entry: str) -> TrajectorySet:
+def read_trajectories(path: Path, entry: str, lazy: bool = False) -> TrajectorySet:
+    """The trajectory set at ``path``, checked to be of study entry ``entry``.
+
+    ``lazy``: ``x`` and the per-sample arrays stay on disk (:class:`LazySplit`, digests
+    checked one chunk at a time), so memory is of one chunk, not of the data.
+    """
     made_by = f"`koop simulate --system {entry}`"
     art = open_group(path, "trajectories", made_by)
     if art.attr("entry", str) != entry:
@@ -162,20 +236,31 @@ def read_trajectories(path: Path, entry: str) -> TrajectorySet:
     art.attr("dt", (int, float))
     art.attr("params", dict)
     art.attr("fingerprint", str)
-    splits = {}
+    splits: dict[str, Split | LazySplit] = {}
     for name in ("train", "val"):
-        t = art.array(f"{name}/t", ndim=1, dtype_kind="f")
-        x = art.array(f"{name}/x", ndim=3, dtype_kind="f")
+        t = art.array(f"{name}/t", ndim=1, dtype_kind="f", finite=True)
+        if lazy:
+            x = art.verified(f"{name}/x", finite=True)
+            if x.ndim != 3 or x.dtype.kind != "f":
+                raise art.corrupt(f"{name}/x is {x.dtype}{list(x.shape)}, not 3-D float")
+            per_sample = {k: art.verified(f"{name}/{k}") for k in art.attr("per_sample", list)}
+            for key, value in per_sample.items():
+                if value.ndim != 2:
+                    raise art.corrupt(f"array {name}/{key!r} has {value.ndim} dims, expected 2")
+        else:
+            x = art.array(f"{name}/x", ndim=3, dtype_kind="f", finite=True)
+            per_sample = {
+                k: art.array(f"{name}/{k}", ndim=2) for k in art.attr("per_sample", list)
+            }
         if x.shape[1] != t.shape[0] or x.shape[2] != n_state:
             raise art.corrupt(f"{name}/x has shape {x.shape}, t has {t.shape[0]} steps")
-        per_sample = {k: art.array(f"{name}/{k}", ndim=2) for k in art.attr("per_sample", list)}
         per_traj = {
             k: art.array(f"{name}/{k}", ndim=1) for k in art.attr("per_trajectory", list)
         }
         for key, value in {**per_sample, **per_traj}.items():
-            if value.shape != x.shape[: value.ndim]:
+            if tuple(value.shape) != tuple(x.shape[: value.ndim]):
                 raise art.corrupt(f"{name}/{key} has shape {value.shape}, x has {x.shape}")
-        splits[name] = Split(t, x, per_sample, per_traj)
+        splits[name] = (LazySplit if lazy else Split)(t, x, per_sample, per_traj)
     return TrajectorySet(path, splits["train"], splits["val"], art.attrs)
 
 
@@ -211,7 +296,7 @@ def _members(art: Artefact) -> list[tuple[dict[str, Any], dict[str, Any]]]:
     for i, attrs in enumerate(described):
         if not isinstance(attrs, dict):
             raise art.corrupt(f"member {i} has no description")
-        out.append((art.tree(f"member{i}"), attrs))
+        out.append((art.tree(f"member{i}", finite=True), attrs))
     return out
 
 
@@ -274,7 +359,7 @@ def read_model(path: Path, entry: str, name: str) -> LoadedModel:
 def write_eval(path: Path, tree: dict[str, Any], attrs: dict[str, Any]) -> None:
     """Per model: ``x_pred`` (n_val, n_steps, n_state) of the first member, per-drop errors
     ``err_<name>`` (n_members, n_val) and the eigenvalues of the first member's ``K``."""
-    write_group(path, "eval", tree, attrs)
+    write_group(path, "eval", tree, attrs, finite=False)
 
 
 @dataclass(frozen=True)
@@ -295,12 +380,3 @@ def read_eval(path: Path, entry: str) -> EvalSet:
     t = art.array("t", ndim=1, dtype_kind="f")
     end = art.array("eval_end", ndim=1, dtype_kind="iu")
     return EvalSet(path, t, end, models, art.attrs)
-
-
-def require_fresh(reader: str, upstream_name: str, recorded: Any, current: str) -> None:
-    """Raise if an artefact was made from other upstream data than what is there now."""
-    if recorded != current:
-        raise ArtefactError(
-            f"{reader}: stale, it was made from another {upstream_name} than the one on disk; "
-            "rerun the stage that makes it (or `dvc repro`)"
-        )

@@ -1,12 +1,33 @@
-"""Atomic zarr v3 groups: write to a temporary sibling, then swap it in.
+"""Atomic, checked zarr v3 groups: write to a temporary sibling, verify, then swap it in.
 
-A failed or interrupted write leaves the previous artefact untouched. Attributes are
-plain JSON. Arrays are chunked along their first axis into pieces of about
-``CHUNK_BYTES``, so even big trajectory sets stay a handful of files for DVC.
+Writing:
+- A failed or interrupted write leaves the previous artefact untouched. A write error (a
+  full disk, a read-only folder) becomes an ``ArtefactError`` that names the artefact, not
+  its temporary sibling.
+- Only one process writes an output at a time: ``output_lock`` holds an ``flock`` on a
+  hidden lock file beside it. The holder removes what killed runs of the same output left
+  behind (``.<name>.tmp-*``, ``.<name>.old-*``).
+- Arrays are chunked along their first axis into pieces of about ``CHUNK_BYTES``, so a
+  trajectory set stays a handful of files for DVC. Each chunk carries a CRC32C checksum,
+  and each array records its shape, dtype, a BLAKE2b digest of its bytes and whether it
+  is finite.
+- Arrays can be written piece by piece (``GroupWriter.write``, or ``write_region`` from
+  another process), so a writer holds one chunk in memory, not the whole artefact.
+
+Reading (``open_group`` / ``Artefact``):
+- A chunk that is missing, fails its checksum or no longer matches the digest is an
+  ``ArtefactError`` that names the array and the command that remakes it.
+- So is a non-finite value where the artefact promised finite values, or an array too big
+  for the memory that is free.
+
+Attributes are plain JSON.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import hashlib
 import json
 import math
 import os
@@ -19,22 +40,131 @@ from typing import Any
 
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from koopcli import __version__
 from koopcli.errors import ArtefactError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: per-chunk CRC32C and per-array digests (1 had neither)."""
+
 CHUNK_BYTES = 32 * 2**20
+DIGEST = "blake2b-128"
+MEMORY_HEADROOM = 0.8
+"""An array may use at most this share of the memory that is free when it is loaded."""
 
 Tree = Mapping[str, "np.ndarray | Tree"]
 
 
-def _chunks(array: np.ndarray) -> tuple[int, ...]:
-    if array.ndim == 0 or array.nbytes <= CHUNK_BYTES:
-        return tuple(max(1, n) for n in array.shape)
-    row_bytes = max(1, array.nbytes // array.shape[0])
-    rows = max(1, CHUNK_BYTES // row_bytes)
-    return (rows, *(max(1, n) for n in array.shape[1:]))
+# --- errors -------------------------------------------------------------------------
+
+
+def _advice(exc: OSError) -> str:
+    if exc.errno == errno.ENOSPC or exc.errno == errno.EDQUOT:
+        return "free disk space and rerun"
+    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return "the folder is not writable; choose another path or fix its permissions"
+    if exc.errno in (errno.ENOTDIR, errno.EEXIST):
+        return "a file stands where a folder should be"
+    return "check the path"
+
+
+def write_error(path: Path, exc: OSError) -> ArtefactError:
+    """The one-line error for a failed write of ``path`` (the artefact, not a temp file)."""
+    why = exc.strerror or type(exc).__name__
+    return ArtefactError(
+        f"{path}: cannot be written ({why}); {_advice(exc)}; the previous {path.name}, "
+        "if any, was kept"
+    )
+
+
+# --- locking and leftovers ----------------------------------------------------------
+
+_HELD: dict[Path, tuple[int, int]] = {}
+"""Locks this process holds: resolved output path -> (file descriptor, depth)."""
+
+
+def lock_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.lock")
+
+
+def clean_leftovers(path: Path) -> list[Path]:
+    """Remove temporary and aside copies of ``path`` left by killed runs; call under the lock."""
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    for pattern in (f".{path.name}.tmp-*", f".{path.name}.old-*"):
+        for stale in path.parent.glob(pattern):
+            if stale.is_dir():
+                shutil.rmtree(stale, ignore_errors=True)
+            else:
+                stale.unlink(missing_ok=True)
+            removed.append(stale)
+    return removed
+
+
+@contextmanager
+def output_lock(path: str | Path) -> Iterator[None]:
+    """Hold the write lock of output ``path`` (re-entrant within a process).
+
+    A second process that asks for it gets an ``ArtefactError`` at once. The lock file is
+    removed on release; a holder checks it locked the file that is on disk, so a release
+    racing a new lock cannot let two writers in.
+    """
+    path = Path(path)
+    key = path.resolve()
+    if key in _HELD:
+        fd, depth = _HELD[key]
+        _HELD[key] = (fd, depth + 1)
+        try:
+            yield
+        finally:
+            fd, depth = _HELD[key]
+            _HELD[key] = (fd, depth - 1)
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise write_error(path, exc) from None
+    lock = lock_path(path)
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise write_error(path, exc) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ArtefactError(
+                f"{path}: another koop process is writing it (lock {lock.name}); wait for it "
+                "to finish"
+            ) from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the holder before us removed it between our open and lock
+    _HELD[key] = (fd, 1)
+    try:
+        clean_leftovers(path)
+        yield
+    finally:
+        fd, depth = _HELD.pop(key)
+        lock.unlink(missing_ok=True)
+        os.close(fd)
+
+
+# --- writing ------------------------------------------------------------------------
+
+
+def _chunk_rows(shape: tuple[int, ...], itemsize: int) -> int:
+    if not shape:
+        return 1
+    row_bytes = max(1, math.prod(shape[1:]) * itemsize)
+    return max(1, min(max(1, shape[0]), CHUNK_BYTES // row_bytes))
 
 
 def _finite_or_none(value: Any) -> Any:
@@ -56,67 +186,202 @@ def _json_plain(attrs: Mapping[str, Any]) -> dict[str, Any]:
         raise TypeError(f"artefact attributes must be plain JSON: {exc}") from None
 
 
-def _write_tree(group: zarr.Group, tree: Tree) -> None:
-    for name, value in tree.items():
-        if isinstance(value, Mapping):
-            _write_tree(group.create_group(name), value)
-            continue
-        array = np.ascontiguousarray(value)
-        out = group.create_array(name, shape=array.shape, dtype=array.dtype, chunks=_chunks(array))
-        if array.size:
-            out[...] = array
+def _pieces(array: zarr.Array) -> Iterator[np.ndarray]:
+    """The array in row blocks of one chunk each (a 0-d array as one piece)."""
+    if array.ndim == 0:
+        yield np.asarray(array[...])
+        return
+    rows = array.chunks[0]
+    for start in range(0, max(array.shape[0], 1), rows):
+        yield np.asarray(array[start:start + rows])
+
+
+def _scan(array: zarr.Array) -> tuple[str, bool]:
+    """(digest of the C-order bytes, all values finite) of a stored array."""
+    digest = hashlib.blake2b(digest_size=16)
+    finite = True
+    for piece in _pieces(array):
+        digest.update(np.ascontiguousarray(piece).tobytes())
+        if finite and piece.dtype.kind in "fc":
+            finite = bool(np.isfinite(piece).all())
+    return f"{DIGEST}:{digest.hexdigest()}", finite
+
+
+def write_region(group_path: str | Path, name: str, start: int, values: np.ndarray) -> None:
+    """Write rows ``start:start+len(values)`` of array ``name`` in a group being written.
+
+    For other processes (Dask workers) that fill an artefact a ``GroupWriter`` created;
+    regions should start on chunk boundaries so no two writers share a chunk.
+    """
+    array = zarr.open_array(store=str(Path(group_path) / name), mode="r+")
+    # an all-fill-value chunk must still be stored, or a reader counts it as missing
+    array = array.with_config({"write_empty_chunks": True})
+    values = np.asarray(values)
+    array[start:start + values.shape[0]] = values
+
+
+class GroupWriter:
+    """An artefact being written into a temporary group; see ``open_writer``."""
+
+    def __init__(self, path: Path, tmp: Path, kind: str) -> None:
+        self.path = path
+        self.tmp = tmp
+        self.kind = kind
+        self.attrs: dict[str, Any] = {}
+        self._root = zarr.open_group(store=str(tmp), mode="w", zarr_format=3)
+        self._finite: dict[str, bool] = {}
+
+    def create(
+        self, name: str, shape: tuple[int, ...], dtype: Any, finite: bool = True,
+        chunk_rows: int | None = None,
+    ) -> int:
+        """Create array ``name`` (``a/b`` makes subgroups); returns its rows per chunk.
+
+        ``finite``: the array must hold only finite values (checked when the write ends).
+        """
+        dtype = np.dtype(dtype)
+        shape = tuple(int(n) for n in shape)
+        rows = chunk_rows or _chunk_rows(shape, dtype.itemsize)
+        chunks = (rows, *(max(1, n) for n in shape[1:])) if shape else ()
+        parent, _, leaf = name.rpartition("/")
+        group = self._root.require_group(parent) if parent else self._root
+        group.create_array(
+            leaf, shape=shape, dtype=dtype, chunks=chunks,
+            compressors=[ZstdCodec(), Crc32cCodec()],
+            config={"write_empty_chunks": True},
+        )
+        self._finite[name] = finite and dtype.kind in "fc"
+        return rows
+
+    def write(self, name: str, start: int, values: np.ndarray) -> None:
+        """Write rows ``start:`` of array ``name``."""
+        write_region(self.tmp, name, start, values)
+
+    def put(self, name: str, value: np.ndarray, finite: bool = True) -> None:
+        """Create array ``name`` and write all of ``value``."""
+        value = np.ascontiguousarray(value)
+        self.create(name, value.shape, value.dtype, finite)
+        if value.size:
+            array = self._root[name].with_config({"write_empty_chunks": True})
+            array[...] = value
+
+    def put_tree(self, tree: Tree, prefix: str = "", finite: bool = True) -> None:
+        """Every array of nested mapping ``tree`` (nested dicts become subgroups)."""
+        for name, value in tree.items():
+            full = f"{prefix}{name}"
+            if isinstance(value, Mapping):
+                self._root.require_group(full)
+                self.put_tree(value, f"{full}/", finite)
+            else:
+                self.put(full, value, finite)
+
+    def _seal(self) -> None:
+        """Check every array is complete and finite where promised; record its digest."""
+        for name, must_be_finite in self._finite.items():
+            array = self._root[name]
+            if array.size and array.nchunks_initialized != array.nchunks:
+                raise ArtefactError(
+                    f"{self.path}: array {name!r} was not completely written "
+                    f"({array.nchunks_initialized} of {array.nchunks} chunks); nothing was "
+                    "replaced"
+                )
+            digest, finite = _scan(array)
+            if must_be_finite and not finite:
+                raise ArtefactError(
+                    f"{self.path}: array {name!r} holds non-finite values; nothing was "
+                    "replaced"
+                )
+            array.attrs.update({"digest": digest, "shape": list(array.shape),
+                                "dtype": str(array.dtype), "finite": finite})
+        self._root.attrs.update({
+            **_json_plain(self.attrs),
+            "kind": self.kind,
+            "schema_version": SCHEMA_VERSION,
+            "koopcli_version": __version__,
+        })
+
+
+def _swap(tmp: Path, path: Path, tag: str) -> None:
+    if not path.exists():
+        os.replace(tmp, path)
+        return
+    old = path.with_name(f".{path.name}.old-{tag}")
+    os.replace(path, old)
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        os.replace(old, path)
+        raise
+    if old.is_dir():
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        old.unlink(missing_ok=True)
 
 
 @contextmanager
-def _swap_in(path: Path) -> Iterator[Path]:
-    path.parent.mkdir(parents=True, exist_ok=True)
+def open_writer(path: str | Path, kind: str) -> Iterator[GroupWriter]:
+    """Write artefact ``path`` of type ``kind``: fill the writer, and on a clean exit it is
+    sealed (digests, attrs) and swapped in. Holds the output's lock throughout."""
+    path = Path(path)
     tag = uuid.uuid4().hex[:8]
     tmp = path.with_name(f".{path.name}.tmp-{tag}")
-    try:
-        yield tmp
-        if path.exists():
-            old = path.with_name(f".{path.name}.old-{tag}")
-            os.replace(path, old)
-            try:
-                os.replace(tmp, path)
-            except BaseException:
-                os.replace(old, path)
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+    with output_lock(path):
+        try:
+            writer = GroupWriter(path, tmp, kind)
+            yield writer
+            writer._seal()
+            _swap(tmp, path, tag)
+        except OSError as exc:
+            raise write_error(path, exc) from None
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
 
 
-def write_group(path: str | Path, kind: str, tree: Tree, attrs: Mapping[str, Any]) -> None:
+def write_group(
+    path: str | Path, kind: str, tree: Tree, attrs: Mapping[str, Any], finite: bool = True
+) -> None:
     """Write arrays ``tree`` (nested dicts = subgroups) and ``attrs`` atomically at ``path``.
 
-    ``kind`` names the artefact type and is checked when reading back.
+    ``kind`` names the artefact type and is checked when reading back; ``finite``: every
+    float array must be finite (else nothing is written).
     """
-    full_attrs = {
-        **_json_plain(attrs),
-        "kind": kind,
-        "schema_version": SCHEMA_VERSION,
-        "koopcli_version": __version__,
-    }
-    with _swap_in(Path(path)) as tmp:
-        root = zarr.open_group(store=str(tmp), mode="w", zarr_format=3)
-        _write_tree(root, tree)
-        root.attrs.update(full_attrs)
+    attrs = _json_plain(attrs)
+    with open_writer(path, kind) as writer:
+        writer.put_tree(tree, finite=finite)
+        writer.attrs.update(attrs)
 
 
 def write_file_atomic(path: str | Path, text: str) -> None:
-    """Write a text file via a temporary sibling and rename."""
+    """Write a text file via a temporary sibling and rename, under the output's lock."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with output_lock(path):
+        tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+        try:
+            tmp.write_text(text)
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise write_error(path, exc) from None
+        finally:
+            tmp.unlink(missing_ok=True)
+
+
+# --- reading ------------------------------------------------------------------------
+
+
+def size_text(n_bytes: float) -> str:
+    """``n_bytes`` in the largest binary unit that keeps it at least 1 (``3.2 GiB``)."""
+    for unit, scale in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n_bytes >= scale:
+            return f"{n_bytes / scale:.1f} {unit}"
+    return f"{int(n_bytes)} B"
+
+
+def available_memory() -> int:
+    """Bytes of memory free for new allocations now."""
+    import psutil
+
+    return int(psutil.virtual_memory().available)
 
 
 class Artefact:
@@ -128,10 +393,7 @@ class Artefact:
         self.made_by = made_by
         self.attrs: dict[str, Any] = dict(group.attrs)
 
-    def array(
-        self, name: str, ndim: int | None = None, dtype_kind: str | None = None
-    ) -> np.ndarray:
-        """Load array ``name`` (``a/b`` for subgroups), checking its rank and dtype kind."""
+    def _node(self, name: str) -> zarr.Array:
         try:
             node = self.group[name]
         except KeyError:
@@ -140,17 +402,78 @@ class Artefact:
             raise self.corrupt(f"array {name!r} has unreadable metadata ({exc})") from None
         if not isinstance(node, zarr.Array):
             raise self.corrupt(f"{name!r} is not an array")
+        return node
+
+    def _check_record(self, name: str, node: zarr.Array) -> dict[str, Any]:
+        record = dict(node.attrs)
+        if "digest" not in record:
+            raise self.corrupt(f"array {name!r} has no digest")
+        if record.get("shape") != list(node.shape) or record.get("dtype") != str(node.dtype):
+            raise self.corrupt(
+                f"array {name!r} is {node.dtype}{list(node.shape)}, it was written as "
+                f"{record.get('dtype')}{record.get('shape')}"
+            )
+        if node.size and node.nchunks_initialized != node.nchunks:
+            missing = node.nchunks - node.nchunks_initialized
+            raise self.corrupt(f"array {name!r} is missing {missing} of {node.nchunks} chunks")
+        return record
+
+    def _check_values(self, name: str, record: dict[str, Any], digest: str, finite: bool,
+                      want_finite: bool | None) -> None:
+        if digest != record["digest"]:
+            raise self.corrupt(f"array {name!r} differs from its digest (changed on disk)")
+        if want_finite is None:
+            want_finite = bool(record.get("finite", False))
+        if want_finite and not finite:
+            raise self.corrupt(f"array {name!r} holds non-finite values")
+
+    def array(
+        self, name: str, ndim: int | None = None, dtype_kind: str | None = None,
+        finite: bool | None = None,
+    ) -> np.ndarray:
+        """Load array ``name`` (``a/b`` for subgroups), checking its chunks, digest, rank
+        and dtype kind. ``finite``: True requires finite values, None requires them where
+        the writer recorded them."""
+        node = self._node(name)
+        record = self._check_record(name, node)
+        nbytes = node.size * node.dtype.itemsize
+        free = available_memory()
+        if nbytes > MEMORY_HEADROOM * free:
+            raise self.corrupt(
+                f"array {name!r} needs {size_text(nbytes)} of memory, more than "
+                f"{MEMORY_HEADROOM:.0%} of the {size_text(free)} free",
+                rerun=False,
+            )
         try:
             value = np.asarray(node[...])
         except Exception as exc:  # noqa: BLE001 - any decode failure means a corrupt chunk
-            raise self.corrupt(f"array {name!r} cannot be read ({type(exc).__name__})") from None
+            raise self.corrupt(
+                f"array {name!r} has a corrupt chunk ({type(exc).__name__}: {exc})"
+            ) from None
+        digest = hashlib.blake2b(np.ascontiguousarray(value).tobytes(), digest_size=16)
+        all_finite = value.dtype.kind not in "fc" or bool(np.isfinite(value).all())
+        self._check_values(name, record, f"{DIGEST}:{digest.hexdigest()}", all_finite, finite)
         if ndim is not None and value.ndim != ndim:
             raise self.corrupt(f"array {name!r} has {value.ndim} dims, expected {ndim}")
         if dtype_kind is not None and value.dtype.kind not in dtype_kind:
             raise self.corrupt(f"array {name!r} has dtype {value.dtype}")
         return value
 
-    def tree(self, prefix: str) -> dict[str, Any]:
+    def verified(self, name: str, finite: bool | None = None) -> zarr.Array:
+        """Array ``name`` as a zarr array for chunk-wise reads, after checking every chunk
+        and the digest one chunk at a time (memory of one chunk)."""
+        node = self._node(name)
+        record = self._check_record(name, node)
+        try:
+            digest, all_finite = _scan(node)
+        except Exception as exc:  # noqa: BLE001 - any decode failure means a corrupt chunk
+            raise self.corrupt(
+                f"array {name!r} has a corrupt chunk ({type(exc).__name__}: {exc})"
+            ) from None
+        self._check_values(name, record, digest, all_finite, finite)
+        return node
+
+    def tree(self, prefix: str, finite: bool | None = None) -> dict[str, Any]:
         """Every array under subgroup ``prefix``, loaded into nested dicts."""
         try:
             node = self.group[prefix]
@@ -158,9 +481,11 @@ class Artefact:
             raise self.corrupt(f"has no group {prefix!r}") from None
         if not isinstance(node, zarr.Group):
             raise self.corrupt(f"{prefix!r} is not a group")
-        out: dict[str, Any] = {name: self.array(f"{prefix}/{name}") for name in node.array_keys()}
+        out: dict[str, Any] = {
+            name: self.array(f"{prefix}/{name}", finite=finite) for name in node.array_keys()
+        }
         for name in node.group_keys():
-            out[name] = self.tree(f"{prefix}/{name}")
+            out[name] = self.tree(f"{prefix}/{name}", finite)
         return out
 
     def attr(self, name: str, kind: type | tuple[type, ...] | None = None) -> Any:
@@ -172,8 +497,9 @@ class Artefact:
             raise self.corrupt(f"attribute {name!r} has the wrong type ({value!r})")
         return value
 
-    def corrupt(self, why: str) -> ArtefactError:
-        return ArtefactError(f"{self.path}: {why}; rerun {self.made_by} to remake it")
+    def corrupt(self, why: str, rerun: bool = True) -> ArtefactError:
+        tail = f"; rerun {self.made_by} to remake it" if rerun else ""
+        return ArtefactError(f"{self.path}: {why}{tail}")
 
 
 def open_group(path: str | Path, kind: str, made_by: str) -> Artefact:
@@ -184,6 +510,8 @@ def open_group(path: str | Path, kind: str, made_by: str) -> Artefact:
     path = Path(path)
     if not path.exists():
         raise ArtefactError(f"{path}: not found; run {made_by} first")
+    if not path.is_dir():
+        raise ArtefactError(f"{path}: is a file, not a zarr group; rerun {made_by}")
     try:
         group = zarr.open_group(store=str(path), mode="r")
     except Exception as exc:  # noqa: BLE001 - zarr raises several types for bad stores

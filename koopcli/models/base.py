@@ -11,7 +11,7 @@ same :class:`FittedModel` interface.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -20,6 +20,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 from koopcli.observables import Lift, Tree, lift_from_arrays
+from koopcli.observables.base import tree_size
 from koopcli.observables.rbf import RbfLift
 
 Progress = Callable[[int, int, dict[str, float]], None]
@@ -91,6 +92,12 @@ class TrainingSet:
         if rows:
             yield rows
 
+    def window_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
+        """The task windows ``x[i, :length[i]]`` of the trajectories with a pair, grouped as
+        :meth:`trajectory_chunks` groups them."""
+        for rows in self.trajectory_chunks(max_pairs):
+            yield [self.x[i, : self.length[i]] for i in rows]
+
     def pair_chunks(self, max_pairs: int = 200_000) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """Consecutive pairs ``(x_t, x_{t+1})`` inside the task windows, in chunks of whole
         trajectories of about ``max_pairs`` pairs."""
@@ -101,6 +108,49 @@ class TrainingSet:
         now = [self.x[i, : self.length[i] - 1] for i in rows]
         nxt = [self.x[i, 1 : self.length[i]] for i in rows]
         return np.concatenate(now), np.concatenate(nxt)
+
+
+@dataclass(frozen=True)
+class ChunkedTrainingSet:
+    """Training trajectories that are read block by block (from disk), never all at once.
+
+    ``blocks()`` yields consecutive row blocks of ``x`` (n_rows, n_steps, n_state) on the
+    model's time step, in trajectory order; ``length`` (n_traj,) as for
+    :class:`TrainingSet`. :meth:`window_chunks` groups the windows exactly as
+    ``TrainingSet.window_chunks`` does, so a fit over the chunks is the in-memory fit, bit
+    for bit, with memory of one group of windows. Estimators with ``chunked = True`` take
+    it.
+    """
+
+    blocks: Callable[[], Iterable[np.ndarray]]
+    length: np.ndarray
+    n_state: int
+    focus: None = None
+
+    def n_pairs(self) -> int:
+        return int(np.maximum(self.length - 1, 0).sum())
+
+    def window_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
+        """Task windows of the trajectories with a pair, in groups that close once they
+        reach ``max_pairs`` pairs (copies: a group holds no whole block)."""
+        windows: list[np.ndarray] = []
+        count = 0
+        i = 0
+        for block in self.blocks():
+            for row in block:
+                n = int(self.length[i])
+                i += 1
+                if n < 2:
+                    continue
+                windows.append(np.array(row[:n]))
+                count += n - 1
+                if count >= max_pairs:
+                    yield windows
+                    windows, count = [], 0
+        if i != self.length.shape[0]:
+            raise ValueError(f"the blocks held {i} trajectories, the lengths {self.length.size}")
+        if windows:
+            yield windows
 
 
 @dataclass(frozen=True)
@@ -156,13 +206,7 @@ class FittedModel(ABC):
 
     def parameter_count(self) -> int:
         """Number of stored numbers, a model-size measure."""
-
-        def count(tree: Any) -> int:
-            if isinstance(tree, dict):
-                return sum(count(v) for v in tree.values())
-            return int(np.asarray(tree).size)
-
-        return count(self.to_arrays())
+        return tree_size(self.to_arrays())
 
 
 class LinearKoopman(FittedModel):
@@ -237,6 +281,9 @@ class Estimator(ABC):
     """Hyperparameters in, fitted model out."""
 
     Config: ClassVar[type[ModelConfig]]
+    chunked: ClassVar[bool] = False
+    """``fit`` also takes a :class:`ChunkedTrainingSet` (uses only ``n_state``,
+    ``n_pairs`` and ``window_chunks``), so it can train from zarr chunk by chunk."""
 
     def __init__(self, config: ModelConfig) -> None:
         self.config = config

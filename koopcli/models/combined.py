@@ -32,7 +32,7 @@ class Combined(Estimator):
     def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
         if context.rbf is None:
             raise ValueError("the combined model needs its RBF set from cluster-rbf")
-        from koopcli.models.deep_train import fit_deep_koopman
+        from koopcli.models.deep_fit import fit_deep_koopman
 
         return fit_deep_koopman(
             data, context, self.config, "combined", uses_rbf=True, gamma_rbf=self.config.gamma_rbf

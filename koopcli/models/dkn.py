@@ -1,7 +1,7 @@
 """Deep Koopman network (DKN): ``z = [x, 1, g_theta(x)]``, ``K`` a learned linear layer.
 
 The encoder MLP ``g_theta`` and the bias-free ``K`` are trained together on the
-multi-step loss of eq. (4) (``deep_train``); the states are the first observables, so
+multi-step loss of eq. (4) (``deep_fit``); the states are the first observables, so
 ``C = [I 0]``. torch is imported inside :meth:`Dkn.fit` only: the fitted model is a
 :class:`~koopcli.models.base.LinearKoopman` whose encoder lift is numpy.
 """
@@ -31,6 +31,6 @@ class Dkn(Estimator):
     config: DknConfig
 
     def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
-        from koopcli.models.deep_train import fit_deep_koopman
+        from koopcli.models.deep_fit import fit_deep_koopman
 
         return fit_deep_koopman(data, context, self.config, "dkn", uses_rbf=False)

@@ -18,9 +18,8 @@ from koopcli.models.base import (
     FitResult,
     LinearKoopman,
     ModelConfig,
-    TrainingSet,
 )
-from koopcli.models.linear_fit import MIN_RIDGE, check_ridge, fit_edmd
+from koopcli.models.linear_fit import MIN_RIDGE, TrainingData, check_ridge, fit_edmd
 from koopcli.models.spectral import clip_spectral_radius
 from koopcli.observables import state_lift
 from koopcli.observables.identity import IdentityLift
@@ -60,9 +59,10 @@ class EdmdRbf(Estimator):
     """EDMD over all consecutive pairs of the training windows, lifted by ``[x, 1, RBF]``."""
 
     Config: ClassVar[type[ModelConfig]] = EdmdConfig
+    chunked: ClassVar[bool] = True
     config: EdmdConfig
 
-    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+    def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         if context.rbf is None:
             raise ValueError("EDMD-RBF needs its RBF set from cluster-rbf")
         model = fit_edmd(state_lift(data.n_state, context.rbf), data, self.config.ridge)
@@ -73,9 +73,10 @@ class Dmd(Estimator):
     """DMD with a constant: ``z = [x, 1]`` (linear on the state plus an offset)."""
 
     Config: ClassVar[type[ModelConfig]] = EdmdConfig
+    chunked: ClassVar[bool] = True
     config: EdmdConfig
 
-    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+    def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         model = fit_edmd(state_lift(data.n_state), data, self.config.ridge)
         return FitResult(model=bounded(model, self.config.spectral_radius_max))
 
@@ -88,7 +89,8 @@ class Freeze(Estimator):
     """``x_t = x_0`` for every step: the yardstick a model must beat to say anything."""
 
     Config: ClassVar[type[ModelConfig]] = FreezeConfig
+    chunked: ClassVar[bool] = True
 
-    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+    def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         n = data.n_state
         return FitResult(model=LinearKoopman(np.eye(n), np.eye(n), IdentityLift(n)))

@@ -3,17 +3,23 @@
 ``K`` minimises ``sum ||z_{t+1} - K z_t||^2 + ridge * ||K D||^2`` over the consecutive pairs
 of the training windows, with ``z = lift(x)``. The Gram matrices ``G = Z^T Z`` and
 ``A = Z^T Z'`` are accumulated over chunks of trajectories, so memory is of the lift size,
-not of the data, and the result is the same as the one-shot product to rounding. Columns are
-scaled to unit Gram diagonal (``D = sqrt(diag G)``) before the solve, so ``ridge`` is relative
-and does not depend on the units of the observables, and ``G_s + ridge I`` is inverted
-through its eigen-decomposition.
+not of the data (which may itself be read from zarr chunk by chunk, a
+:class:`ChunkedTrainingSet`), and the result is the same as the one-shot product to
+rounding. Columns are scaled to unit Gram diagonal (``D = sqrt(diag G)``) before the solve,
+so ``ridge`` is relative and does not depend on the units of the observables, and
+``G_s + ridge I`` is inverted through its eigen-decomposition.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from koopcli.models.base import LinearKoopman, TrainingSet, state_output_map
+from koopcli.models.base import (
+    ChunkedTrainingSet,
+    LinearKoopman,
+    TrainingSet,
+    state_output_map,
+)
 from koopcli.observables import Lift
 
 MIN_RIDGE = 1e-14
@@ -27,20 +33,23 @@ def check_ridge(value: float) -> float:
     return value
 
 
+TrainingData = TrainingSet | ChunkedTrainingSet
+
+
 def accumulate_gram(
-    lift: Lift, data: TrainingSet, max_pairs: int = 100_000
+    lift: Lift, data: TrainingData, max_pairs: int = 100_000
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """``G = Z^T Z``, ``A = Z^T Z'`` (n_lift, n_lift) over all pairs, and the pair count.
 
     Each chunk of whole trajectories is lifted once; its pairs are rows ``t`` and ``t + 1``
-    of the same window.
+    of the same window. ``data`` in memory or read chunk by chunk gives the same chunks, so
+    the same bits.
     """
     n = lift.n_out
     G = np.zeros((n, n))
     A = np.zeros((n, n))
     count = 0
-    for rows in data.trajectory_chunks(max_pairs):
-        windows = [data.x[i, : data.length[i]] for i in rows]
+    for windows in data.window_chunks(max_pairs):
         z = lift.transform(np.concatenate(windows))
         ends = np.cumsum([w.shape[0] for w in windows])
         is_now = np.ones(z.shape[0], dtype=bool)
@@ -74,7 +83,7 @@ def solve_koopman(G: np.ndarray, A: np.ndarray, ridge: float) -> np.ndarray:
     return (kt / d[:, None]).T
 
 
-def fit_edmd(lift: Lift, data: TrainingSet, ridge: float) -> LinearKoopman:
+def fit_edmd(lift: Lift, data: TrainingData, ridge: float) -> LinearKoopman:
     """EDMD on ``lift`` over the pairs of ``data``; ``lift`` must start with the state."""
     if data.n_pairs() == 0:
         raise ValueError("the training windows hold no consecutive pairs")

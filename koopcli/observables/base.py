@@ -61,13 +61,15 @@ class Lift(ABC):
         return {"kind": self.kind, "n_in": self.n_in, "n_out": self.n_out, **self.attrs()}
 
     def parameter_count(self) -> int:
-        return int(sum(_count(v) for v in self.to_arrays().values()))
+        """Number of stored numbers, a size measure."""
+        return tree_size(self.to_arrays())
 
 
-def _count(value: Any) -> int:
-    if isinstance(value, dict):
-        return sum(_count(v) for v in value.values())
-    return int(np.asarray(value).size)
+def tree_size(tree: Any) -> int:
+    """Number of numbers in a nested mapping of arrays (``to_arrays`` output)."""
+    if isinstance(tree, dict):
+        return sum(tree_size(v) for v in tree.values())
+    return int(np.asarray(tree).size)
 
 
 class Dictionary(ABC):

@@ -41,6 +41,8 @@ class ConstantConfig(DictionaryConfig):
 
 
 class Constant(Dictionary):
+    """The constant observable 1 (lets a linear model carry offsets such as gravity)."""
+
     Config: ClassVar[type[DictionaryConfig]] = ConstantConfig
 
     def fit(self, x: np.ndarray, rng: np.random.Generator, focus: np.ndarray | None = None):

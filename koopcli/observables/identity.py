@@ -44,6 +44,8 @@ class IdentityConfig(DictionaryConfig):
 
 
 class Identity(Dictionary):
+    """The state itself, so the output map C reads x straight off the lift."""
+
     Config: ClassVar[type[DictionaryConfig]] = IdentityConfig
 
     def fit(self, x: np.ndarray, rng: np.random.Generator, focus: np.ndarray | None = None):

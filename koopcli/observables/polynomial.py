@@ -84,6 +84,8 @@ class PolynomialConfig(DictionaryConfig):
 
 
 class Polynomial(Dictionary):
+    """Monomials of the standardised state up to ``degree``."""
+
     Config: ClassVar[type[DictionaryConfig]] = PolynomialConfig
     config: PolynomialConfig
 

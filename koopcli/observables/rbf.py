@@ -160,16 +160,18 @@ def default_eps(centers: np.ndarray, scaling: StateScaling, rule: EpsRule) -> fl
 
 
 class RbfConfig(DictionaryConfig):
-    """One RBF set (``cluster_rbf.<system>.<model>``): placement, size and dilation."""
+    """One RBF set (``cluster_rbf.<system>.<model>``): placement, size and dilation.
 
-    n_centers: int = Field(225, gt=0, description="number of RBFs (paper: 225 block, 50 peg)")
+    ``n_centers``, ``eps`` and ``placement`` define the set and have no default: params.yaml
+    always states them.
+    """
+
+    n_centers: int = Field(gt=0, description="number of RBFs (paper: 225 block, 50 peg)")
     eps: float | EpsRule = Field(
-        "nearest",
         description="dilation in standardised units, or a rule: 'nearest' = mean squared "
         "nearest-centre distance, 'median' = median squared pair distance",
     )
     placement: Placement = Field(
-        "kmeans",
         description="kmeans: on the training states; contact: k-means on the samples in "
         "contact (where the dynamics switch); uniform: uniform in the data box",
     )

@@ -67,7 +67,7 @@ def block_section(doc: Document, ctx: SystemContext) -> None:
     if not ctx.results:
         return
     show = ctx.example_indices()
-    koopman = [r for r in ctx.results if r.metrics["role"] == "koopman"]
+    koopman = [r for r in ctx.results if r.metrics.role == "koopman"]
     doc.figure(
         figs.predictions(
             ctx.t,

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from koopcli.io.artefacts import RbfSet, TrajectorySet
+from koopcli.metrics_schema import Metrics, ModelMetrics
 from koopcli.params import Params
 
 
@@ -17,7 +17,7 @@ class ModelResults:
     (n_val, n_steps, n_state), eigenvalues (or None) and training history."""
 
     name: str
-    metrics: dict[str, Any]
+    metrics: ModelMetrics
     curves: dict[str, np.ndarray]
     x_pred: np.ndarray
     eigenvalues: np.ndarray | None
@@ -31,7 +31,8 @@ class SystemContext:
     data: TrajectorySet
     rbf: dict[str, RbfSet]
     results: list[ModelResults]
-    summary: dict[str, Any]
+    summary: Metrics | None
+    """metrics.json, validated (None before the entry is evaluated)."""
     t: np.ndarray
     params: Params
 

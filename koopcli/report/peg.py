@@ -8,6 +8,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.figure import Figure
 
+from koopcli.metrics_schema import TaskOutcomes
 from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
@@ -182,40 +183,39 @@ def peg_section(doc: Document, ctx: SystemContext) -> None:
             geometry,
             ctx.t,
             truth[i],
-            {r.name: r.x_pred[i] for r in ctx.results if r.metrics["role"] == "koopman"
+            {r.name: r.x_pred[i] for r in ctx.results if r.metrics.role == "koopman"
              or r.name == "knn"},
         ),
         f"Peg: validation drop {i}, true (black) and each model's linear prediction from the "
         "release state (Fig. 6).",
     )
-    outcomes = {r.name: r.metrics.get("outcomes", {}) for r in ctx.results}
-    first = next(iter(outcomes.values()), {})
-    if "true_depth" in first:
-        doc.figure(
-            insertion_depths(
-                _depths(first["true_depth"]),
-                {m: _depths(o["predicted_depth"]) for m, o in outcomes.items()
-                 if m in ("rbf", "rbf_large", "dkn", "combined", "knn")},
-            ),
-            "Peg: insertion depth at the first two-point contact, true distribution and as "
-            "detected in each model's predicted states (same geometry, first replicate).",
-        )
+    outcomes = {r.name: r.metrics.outcomes for r in ctx.results
+                if isinstance(r.metrics.outcomes, TaskOutcomes)}
+    if not outcomes:
+        return
+    first = next(iter(outcomes.values()))
+    doc.figure(
+        insertion_depths(
+            _depths(first.true_depth),
+            {m: _depths(o.predicted_depth) for m, o in outcomes.items()
+             if m in ("rbf", "rbf_large", "dkn", "combined", "knn")},
+        ),
+        "Peg: insertion depth at the first two-point contact, true distribution and as "
+        "detected in each model's predicted states (same geometry, first replicate).",
+    )
     rows = []
     for model, o in outcomes.items():
-        if "confusion" not in o:
-            continue
-        c = o["confusion"]
-        rows.append([model, o["accuracy"], o["base_rate"], *(c[a][b] for a in range(3)
-                                                             for b in range(3)),
-                     o.get("depth_mae_mm")])
-    if rows:
-        classes = first["classes"]
-        doc.paragraph(
-            "Outcomes read off each model's predicted states (first replicate) against the "
-            f"truth: {', '.join(classes)}. The base rate is the accuracy of always answering "
-            f"the most common true outcome ({first['majority_class']}); a model that does not "
-            "beat it has not learned the outcome."
-        )
-        header = ["model", "accuracy", "base rate"]
-        header += [f"true {a[:3]} / pred {b[:3]}" for a in classes for b in classes]
-        doc.table([*header, "depth MAE (mm)"], rows)
+        c = o.confusion
+        rows.append([model, o.accuracy, o.base_rate, *(c[a][b] for a in range(3)
+                                                       for b in range(3)),
+                     o.depth_mae_mm])
+    classes = first.classes
+    doc.paragraph(
+        "Outcomes read off each model's predicted states (first replicate) against the "
+        f"truth: {', '.join(classes)}. The base rate is the accuracy of always answering "
+        f"the most common true outcome ({first.majority_class}); a model that does not "
+        "beat it has not learned the outcome."
+    )
+    header = ["model", "accuracy", "base rate"]
+    header += [f"true {a[:3]} / pred {b[:3]}" for a in classes for b in classes]
+    doc.table([*header, "depth MAE (mm)"], rows)

@@ -2,33 +2,32 @@
 
 from __future__ import annotations
 
-from typing import Any
-
+from koopcli.metrics_schema import Comparison
 from koopcli.stats import PairedDifference, not_separated_reason, separation_sentence
 
 CLAIM = ("combined", "dkn", "rbf")
 """The paper's ordering on the peg (sec. V-C, Fig. 7): combined < DKN < RBF."""
 
 
-def to_diff(record: dict[str, Any]) -> PairedDifference:
+def to_diff(record: Comparison) -> PairedDifference:
     """A comparison record of metrics.json back as a :class:`PairedDifference`."""
     nan = float("nan")
-    fields = {k: (nan if v is None else v) for k, v in record.items()}
-    fields["seed_diffs"] = tuple(nan if v is None else v for v in record["seed_diffs"])
+    fields = {k: (nan if v is None else v) for k, v in record.model_dump().items()}
+    fields["seed_diffs"] = tuple(nan if v is None else v for v in record.seed_diffs)
     return PairedDifference(**fields)
 
 
-def find(records: list[dict[str, Any]], a: str, b: str) -> tuple[PairedDifference, int] | None:
+def find(records: list[Comparison], a: str, b: str) -> tuple[PairedDifference, int] | None:
     """The comparison of ``a`` and ``b`` and its orientation (+1: a - b, -1: b - a)."""
     for rec in records:
-        if rec["model_a"] == a and rec["model_b"] == b:
+        if rec.model_a == a and rec.model_b == b:
             return to_diff(rec), 1
-        if rec["model_a"] == b and rec["model_b"] == a:
+        if rec.model_a == b and rec.model_b == a:
             return to_diff(rec), -1
     return None
 
 
-def claim_sentence(records: list[dict[str, Any]], label: str) -> str:
+def claim_sentence(records: list[Comparison], label: str) -> str:
     """Whether combined < dkn < rbf holds at one horizon, pair by pair."""
     parts = []
     for a, b in zip(CLAIM[:-1], CLAIM[1:], strict=True):
@@ -50,14 +49,14 @@ def claim_sentence(records: list[dict[str, Any]], label: str) -> str:
 
 
 def pair_sentence(
-    records: list[dict[str, Any]], left: list[str], right: list[str], label: str
+    records: list[Comparison], left: list[str], right: list[str], label: str
 ) -> str:
     """``separation_sentence`` over the comparisons of a model in ``left`` with one in
     ``right`` (the Koopman models against the yardsticks)."""
     keep = [
         to_diff(r)
         for r in records
-        if (r["model_a"] in left and r["model_b"] in right)
-        or (r["model_a"] in right and r["model_b"] in left)
+        if (r.model_a in left and r.model_b in right)
+        or (r.model_a in right and r.model_b in left)
     ]
     return separation_sentence(keep, label) if keep else ""

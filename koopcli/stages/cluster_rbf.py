@@ -18,6 +18,7 @@ from koopcli.observables.rbf import Rbf
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import rng_for
+from koopcli.stages.freshness import check_trajectories
 
 
 def run(
@@ -25,6 +26,7 @@ def run(
 ) -> dict[str, Any]:
     config = params.rbf_set(entry, model)
     data = read_trajectories(trajectories, entry)
+    check_trajectories(params, entry, data)
     sim = build_system(data)
     train = data.train
     inside = np.arange(train.x.shape[1])[None, :] < train.length()[:, None]
@@ -43,6 +45,7 @@ def run(
         "entry": entry,
         "model": model,
         "params": dump(config),
+        "seed": params.seed,
         "inputs": {"trajectories": data.fingerprint},
         "fingerprint": fingerprint("cluster-rbf", params.seed, entry, model, dump(config),
                                    data.fingerprint),

@@ -24,20 +24,20 @@ from koopcli import metrics as m
 from koopcli.errors import KoopError
 from koopcli.io.artefacts import (
     build_system,
+    model_path,
+    plots_path,
     read_model,
     read_trajectories,
-    require_fresh,
     write_eval,
     write_timing,
 )
 from koopcli.io.store import write_file_atomic
+from koopcli.metrics_schema import TO_END, parse_metrics
 from koopcli.models import MODELS
 from koopcli.observables.rbf import StateScaling
 from koopcli.params import Params, dump
+from koopcli.stages.freshness import check_model, check_trajectories, evaluation_fingerprint
 from koopcli.stats import compare_all, seed_spread
-
-TO_END = "to_end"
-"""Horizon key of the error up to each drop's ``eval_end`` (the paper's headline)."""
 
 
 def horizon_keys(horizons: tuple[int, ...]) -> list[str]:
@@ -116,10 +116,9 @@ def run(
     timing: Path | None = None,
 ) -> dict[str, Any]:
     """Evaluate every model of ``entry``; model artefacts under ``data_dir/<entry>/models``."""
-    from koopcli.io import artefacts as a
-
     config = params.evaluate
     data = read_trajectories(trajectories, entry)
+    check_trajectories(params, entry, data)
     sim = build_system(data)
     stride = params.stride(entry)
     val = data.val.strided(stride)
@@ -156,17 +155,9 @@ def run(
     plots: dict[str, str] = {}
     rollout_seconds: dict[str, float] = {}
     for model in params.all_models:
-        path = a.model_path(data_dir, entry, model)
+        path = model_path(data_dir, entry, model)
         loaded = read_model(path, entry, model)
-        require_fresh(str(path), str(trajectories), loaded.attrs["inputs"]["trajectories"],
-                      data.fingerprint)
-        current = dump(params.model_config_for(entry, model))
-        if loaded.attrs.get("params") != current or loaded.attrs.get("stride") != stride:
-            raise KoopError(
-                f"{path}: stale, it was trained with other train.{entry}.{model} params or "
-                f"stride than params.yaml holds; rerun `koop train --system {entry} "
-                f"--model {model}`"
-            )
+        check_model(params, entry, model, loaded, data)
         started = time.perf_counter()
         preds = np.stack([mem.rollout(true[:, 0], n_steps) for mem in loaded.members])
         rollout_seconds[model] = (time.perf_counter() - started) / max(n_steps, 1)
@@ -239,17 +230,22 @@ def run(
         "models": summary_models,
         "comparisons": comparisons,
     })
+    inputs = {"trajectories": data.fingerprint,
+              **{k: v["model_fingerprint"] for k, v in summary_models.items()}}
     attrs = {
         "entry": entry,
         "models": list(params.all_models),
         "stride": stride,
-        "inputs": {"trajectories": data.fingerprint,
-                   **{k: v["model_fingerprint"] for k, v in summary_models.items()}},
+        "params": dump(config),
+        "seed": params.seed,
+        "inputs": inputs,
+        "fingerprint": evaluation_fingerprint(params, entry, inputs),
     }
     write_eval(out, {**tree, "t": val.t[: n_steps + 1], "eval_end": end}, attrs)
+    parse_metrics(summary, str(metrics_out))  # the schema the report reads: drift fails here
     write_file_atomic(metrics_out, json.dumps(summary, indent=2, allow_nan=False) + "\n")
     for model, text in plots.items():
-        write_file_atomic(a.plots_path(data_dir, entry, model), text)
+        write_file_atomic(plots_path(data_dir, entry, model), text)
     if timing is not None:
         write_timing(timing, {"stage": f"evaluate@{entry}",
                               "rollout_seconds_per_step": rollout_seconds})

@@ -7,10 +7,8 @@ come from the registries, so no model is named here.
 
 from __future__ import annotations
 
-import json
 import subprocess
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -18,13 +16,15 @@ from koopcli import __version__
 from koopcli.errors import ArtefactError
 from koopcli.io import artefacts as a
 from koopcli.io.store import write_file_atomic
+from koopcli.metrics_schema import TO_END, Comparison, Interval, Metrics, load_metrics
 from koopcli.models import MODELS
-from koopcli.params import Params, fingerprint
+from koopcli.params import Params, dump, fingerprint
 from koopcli.report import SYSTEM_SECTIONS, ModelResults, SystemContext
 from koopcli.report import figures as figs
+from koopcli.report.control import control_section
 from koopcli.report.document import Document
 from koopcli.report.summary import claim_sentence, pair_sentence
-from koopcli.stages.evaluate import TO_END
+from koopcli.report.sweep import sweep_section
 
 
 def _code_version() -> str:
@@ -54,13 +54,11 @@ def _fmt(value: float | None, digits: int = 3) -> str:
     return "n/a" if value is None else f"{value:.{digits}g}"
 
 
-def _cell(s: dict[str, Any]) -> str:
+def _cell(s: Interval) -> str:
     """``mean [ci]`` plus the seed range when there are several seeds."""
-    text = f"{_fmt(s['mean'])} [{_fmt(s['ci_low'])}, {_fmt(s['ci_high'])}]"
-    if s.get("seed_low") is not None and s.get("seed_high") is not None and (
-        s["seed_high"] != s["seed_low"]
-    ):
-        text += f" seeds {_fmt(s['seed_low'])}-{_fmt(s['seed_high'])}"
+    text = f"{_fmt(s.mean)} [{_fmt(s.ci_low)}, {_fmt(s.ci_high)}]"
+    if s.seed_low is not None and s.seed_high is not None and s.seed_high != s.seed_low:
+        text += f" seeds {_fmt(s.seed_low)}-{_fmt(s.seed_high)}"
     return text
 
 
@@ -83,18 +81,21 @@ def _load(params: Params, data_dir: Path, entry: str) -> SystemContext | str:
             pass
     metrics_file = a.metrics_path(data_dir, entry)
     results: list[ModelResults] = []
-    summary: dict[str, Any] = {}
+    summary: Metrics | None = None
     t = data.val.t[:: params.stride(entry)]
     if metrics_file.is_file():
         try:
-            summary = json.loads(metrics_file.read_text())
+            summary = load_metrics(metrics_file)
             ev = a.read_eval(a.eval_path(data_dir, entry), entry)
         except (OSError, ValueError, ArtefactError) as exc:
             return f"evaluation unreadable ({exc}); rerun koop evaluate --system {entry}"
         if ev.attrs["inputs"].get("trajectories") != data.fingerprint:
             return f"evaluation is stale (other data); rerun koop evaluate --system {entry}"
+        stale = _stale_params(params, entry, summary, ev.attrs)
+        if stale:
+            return f"evaluation is stale ({stale}); rerun koop evaluate --system {entry}"
         t = ev.t
-        for model, block in summary.get("models", {}).items():
+        for model, block in summary.models.items():
             node = ev.models.get(model, {})
             eig = None
             if "eig_real" in node:
@@ -107,25 +108,46 @@ def _load(params: Params, data_dir: Path, entry: str) -> SystemContext | str:
     return SystemContext(entry, params.module(entry), data, rbf, results, summary, t, params)
 
 
+def _stale_params(params: Params, entry: str, summary: Metrics, attrs: dict) -> str:
+    """Why the evaluation was made with other params than params.yaml holds ("" if not):
+    its ``evaluate`` block (eval.zarr's ``params`` attr, else metrics.json's
+    ``params_evaluate``), seed (the bootstrap's), stride or model list."""
+    current = dump(params.evaluate)
+    recorded = attrs.get("params", dump(summary.params_evaluate))
+    if recorded != current:
+        return f"made with evaluate params {recorded}, params.yaml holds {current}"
+    if "seed" in attrs and attrs["seed"] != params.seed:
+        return f"made with seed {attrs['seed']}, params.yaml holds seed {params.seed}"
+    stride = params.stride(entry)
+    if attrs.get("stride") != stride:
+        return (f"made at stride {attrs.get('stride')}, params.yaml holds "
+                f"train.{entry}.stride={stride}")
+    if list(attrs.get("models", [])) != list(params.all_models):
+        return (f"made for models {list(attrs.get('models', []))}, params.yaml lists "
+                f"{list(params.all_models)}")
+    return ""
+
+
 def _headline(doc: Document, ctx: SystemContext) -> None:
     s = ctx.summary
-    keys = s["horizons"]
-    pose = s["pose_states"]
-    units = ctx.results[0].metrics["pose_units"]
+    assert s is not None
+    keys = s.horizons
+    pose = s.pose_states
+    units = ctx.results[0].metrics.pose_units
     doc.paragraph(
         f"Pose ({', '.join(pose)}) normalised RMS error over prediction steps 1..h, each state "
         f"divided by its training standard deviation, stopping at each drop's end of task "
-        f"(steps {s['eval_end_steps']['min']}-{s['eval_end_steps']['max']}, median "
-        f"{s['eval_end_steps']['median']:g}, model step {s['dt_model'] * 1e3:g} ms); mean "
-        f"over {s['n_val']} validation drops with its {s['confidence']:.0%} Student-t interval "
+        f"(steps {s.eval_end_steps.min}-{s.eval_end_steps.max}, median "
+        f"{s.eval_end_steps.median:g}, model step {s.dt_model * 1e3:g} ms); mean "
+        f"over {s.n_val} validation drops with its {s.confidence:.0%} Student-t interval "
         "over drops and, for models trained with several seeds, the range of the per-seed "
         "means."
     )
     rows = []
     for r in ctx.results:
         m = r.metrics
-        rows.append([r.name, m["role"], m.get("n_lift") or "-", m["n_members"],
-                     *(_cell(m["pose_nrmse"][k]) for k in keys)])
+        rows.append([r.name, m.role, m.n_lift or "-", m.n_members,
+                     *(_cell(m.pose_nrmse[k]) for k in keys)])
     doc.table(["model", "role", "lifted dim", "seeds", *(_label(k) for k in keys)], rows)
     doc.paragraph(
         "Pose RMS error in physical units up to each drop's end of task, and the full-state "
@@ -133,13 +155,15 @@ def _headline(doc: Document, ctx: SystemContext) -> None:
     )
     doc.table(
         ["model", *(f"{p} ({units[p]})" for p in pose), f"full state, {_label(TO_END)}"],
-        [[r.name, *(_cell(r.metrics["pose_rmse"][p]) for p in pose),
-          _cell(r.metrics["nrmse"][TO_END])] for r in ctx.results],
+        [[r.name, *(_cell(r.metrics.pose_rmse[p]) for p in pose),
+          _cell(r.metrics.nrmse[TO_END])] for r in ctx.results],
     )
 
 
 def _comparisons(doc: Document, ctx: SystemContext) -> None:
-    comps = ctx.summary["comparisons"]
+    assert ctx.summary is not None
+    comps = ctx.summary.comparisons
+    horizons = ctx.summary.horizons
     names = [r.name for r in ctx.results]
     koopman = [n for n in names if MODELS[n].role == "koopman"]
     doc.heading("Paired differences (same drops)", 3)
@@ -150,32 +174,32 @@ def _comparisons(doc: Document, ctx: SystemContext) -> None:
     )
     rows = []
     for rec in comps[TO_END]:
-        rows.append([rec["model_a"], rec["model_b"], _fmt(rec["mean"]),
-                     f"[{_fmt(rec['t_low'])}, {_fmt(rec['t_high'])}]",
-                     f"[{_fmt(rec['boot_low'])}, {_fmt(rec['boot_high'])}]",
+        rows.append([rec.model_a, rec.model_b, _fmt(rec.mean),
+                     f"[{_fmt(rec.t_low)}, {_fmt(rec.t_high)}]",
+                     f"[{_fmt(rec.boot_low)}, {_fmt(rec.boot_high)}]",
                      _verdict(rec)])
     doc.table(["a", "b", f"mean a - b, {_label(TO_END)}", "t interval", "bootstrap",
                "verdict"], rows)
     if all(n in names for n in ("combined", "dkn", "rbf")):
-        for key in ctx.summary["horizons"]:
+        for key in horizons:
             doc.paragraph(claim_sentence(comps[key], _label(key)))
     yard = [n for n in names if MODELS[n].role == "yardstick"]
     doc.paragraph("The Koopman models against the yardsticks, horizon by horizon:")
-    for key in ctx.summary["horizons"]:
+    for key in horizons:
         text = pair_sentence(comps[key], koopman, yard, _label(key))
         if text:
             doc.paragraph(text)
 
 
-def _verdict(rec: dict[str, Any]) -> str:
-    if not rec["separated"]:
+def _verdict(rec: Comparison) -> str:
+    if not rec.separated:
         return "not separated"
-    sign = "<" if rec["mean"] < 0 else ">"
-    return f"{rec['model_a']} {sign} {rec['model_b']}"
+    sign = "<" if (rec.mean or 0.0) < 0 else ">"
+    return f"{rec.model_a} {sign} {rec.model_b}"
 
 
 def _phases(doc: Document, ctx: SystemContext) -> None:
-    phases = {r.name: {k: v["nrmse"] for k, v in r.metrics["phases"].items()}
+    phases = {r.name: {k: v.nrmse for k, v in r.metrics.phases.items()}
               for r in ctx.results}
     names = sorted({p for v in phases.values() for p in v})
     if not names:
@@ -204,12 +228,13 @@ def _entry_section(doc: Document, ctx: SystemContext) -> None:
         return
     doc.heading("Prediction error (Fig. 7)", 3)
     s = ctx.summary
-    units = ctx.results[0].metrics["pose_units"]
-    panels = [(f"err_{p}", f"{p} error ({units[p]})") for p in s["pose_states"]]
+    assert s is not None
+    units = ctx.results[0].metrics.pose_units
+    panels = [(f"err_{p}", f"{p} error ({units[p]})") for p in s.pose_states]
     panels.append(("pose_nrmse", "pose normalised RMS (-)"))
     doc.figure(
-        figs.pose_error_curves({r.name: r.curves for r in ctx.results}, panels, s["dt_model"],
-                               s["confidence"], ctx.entry),
+        figs.pose_error_curves({r.name: r.curves for r in ctx.results}, panels, s.dt_model,
+                               s.confidence, ctx.entry),
         f"{ctx.entry}: pose error per prediction step in physical units and its normalised "
         "RMS, mean over the drops still before their end of task (first two-point contact), "
         "with the confidence band; yardsticks dashed (Fig. 7).",
@@ -230,6 +255,15 @@ def _entry_section(doc: Document, ctx: SystemContext) -> None:
                    f"{ctx.entry}: per-epoch multi-step training and validation loss.")
 
 
+def _sweeps(doc: Document, data_dir: Path) -> None:
+    """The "Sweeps" section, if ``koop sweep-report`` left summaries in data/sweeps/."""
+    from koopcli.sweep import SWEEPS_DIR, read_summaries
+
+    summaries = read_summaries(data_dir / SWEEPS_DIR.relative_to("data"))
+    if summaries:
+        sweep_section(doc, summaries)
+
+
 def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
     doc = Document("koop study report: Koopman models of contact-rich dynamics")
     doc.paragraph(
@@ -243,8 +277,10 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
         loaded = _load(params, data_dir, entry)
         if isinstance(loaded, str):
             doc.paragraph(loaded)
-            continue
-        _entry_section(doc, loaded)
+        else:
+            _entry_section(doc, loaded)
+        control_section(doc, params, data_dir, entry)
+    _sweeps(doc, data_dir)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_file_atomic(html_path, doc.to_html())
     write_file_atomic(md_path, doc.to_markdown())

@@ -1,66 +1,161 @@
 """Stage ``simulate``: draw initial states, integrate, mark the task windows, split
-train/val by trajectory."""
+train/val by trajectory, streaming chunks of drops into the artefact as they finish.
+
+Drop ``i`` (train then val) has its own random stream, and chunks line up with the zarr
+chunks, so the artefact is byte-identical whether the chunks run in this process
+(``scheduler=None, workers=0``), on a ``LocalCluster`` (``workers=N``) or on an existing
+Dask cluster (``scheduler=ADDRESS``); see ``docs/scale.md``.
+"""
 
 from __future__ import annotations
 
+import shutil
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from koopcli.io.artefacts import Split, write_timing, write_trajectories
-from koopcli.params import Params, dump, fingerprint
+import numpy as np
+
+from koopcli.errors import ArtefactError
+from koopcli.io.artefacts import trajectory_attrs, write_timing
+from koopcli.io.store import open_writer
+from koopcli.params import Params, dump
 from koopcli.progress import progress_bar
-from koopcli.seeding import rng_for
+from koopcli.simulation import (
+    DROPS_PER_CHUNK,
+    ChunkJob,
+    chunk_rows,
+    estimate_bytes,
+    plan,
+    probe,
+    run_chunk,
+)
+from koopcli.stages.freshness import simulation_fingerprint
 from koopcli.systems import get_system
 
 
-def simulation_fingerprint(params: Params, entry: str) -> str:
-    module = params.module(entry)
-    return fingerprint("simulate", module, params.seed, dump(params.simulation(entry)))
+class InProcess:
+    """Runs the chunks one after another in this process (the system's own threads)."""
+
+    describe = "in-process"
+    n_workers = 0
+
+    def probe(self, job: ChunkJob) -> Any:
+        return probe(job)
+
+    def run(self, job: ChunkJob, chunks: list[Any], advance: Any = None
+            ) -> Iterator[tuple[Any, dict[str, np.ndarray]]]:
+        """Yield ``(chunk, per-trajectory arrays)``; ``advance(n)`` per batch of drops."""
+        for chunk in chunks:
+            yield chunk, run_chunk(job, chunk, progress=advance)
 
 
-def run(params: Params, entry: str, out: Path, timing: Path | None = None) -> dict[str, Any]:
-    """Simulate ``n_train + n_val`` trajectories of study entry ``entry`` into ``out``."""
+@contextmanager
+def _runner(scheduler: str | None, workers: int) -> Iterator[Any]:
+    if not scheduler and workers <= 0:
+        yield InProcess()
+        return
+    from koopcli.simulation.cluster import dask_runner  # dask only on this path
+
+    with dask_runner(scheduler, workers) as runner:
+        yield runner
+
+
+def _existing_folder(path: Path) -> Path:
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    return folder
+
+
+def check_disk(out: Path, nbytes: int) -> None:
+    """Refuse, before simulating, a trajectory set that will not fit beside ``out``."""
+    folder = _existing_folder(Path(out).absolute())
+    free = shutil.disk_usage(folder).free
+    if nbytes > free:
+        raise ArtefactError(
+            f"{out}: the trajectories need about {nbytes / 2**30:.2f} GiB (uncompressed), "
+            f"but {folder} has {free / 2**30:.2f} GiB free; free disk space, choose another "
+            "--out/--data-dir, or lower n_train/n_val"
+        )
+
+
+def run(
+    params: Params,
+    entry: str,
+    out: Path,
+    timing: Path | None = None,
+    scheduler: str | None = None,
+    workers: int = 0,
+    *,
+    drops_per_chunk: int | None = None,
+) -> dict[str, Any]:
+    """Simulate ``n_train + n_val`` trajectories of study entry ``entry`` into ``out``.
+
+    ``scheduler``: address of a Dask scheduler whose workers run the chunks; ``workers``:
+    else, start a ``LocalCluster`` of that many processes; neither: in this process.
+    ``drops_per_chunk`` caps the drops per zarr chunk (default ``DROPS_PER_CHUNK``);
+    the arrays do not depend on it, only their chunk files do.
+    """
     config = params.simulation(entry)
     module = params.module(entry)
     sim = get_system(module)(config)
-    # the stream is the module's, so a variant with equal params gives equal drops
-    rng = rng_for(params.seed, "simulate", module)
-    x0 = sim.sample_initial_states(config.n_train + config.n_val, rng)
     t = config.time_grid()
+    n_train, n_val = config.n_train, config.n_val
+    n_traj, n_steps, n_state = n_train + n_val, int(t.size), sim.n_state
+    # x dominates; refuse what cannot fit before starting a cluster or compiling anything
+    check_disk(out, estimate_bytes(n_traj, n_steps, n_state))
+    rows = chunk_rows(n_steps, n_state, drops_per_chunk or DROPS_PER_CHUNK)
+    chunks = plan(n_train, n_val, rows)
+    job = ChunkJob(module, config, params.seed, t)
     started = time.perf_counter()
-    with progress_bar(f"simulate {entry}", total=x0.shape[0]) as advance:
-        result = sim.simulate(x0, t, progress=advance)
-    seconds = time.perf_counter() - started
-    per_trajectory = {**result.per_trajectory, **sim.task_windows(result)}
-
-    def split(rows: slice) -> Split:
-        return Split(
-            t=result.t,
-            x=result.x[rows],
-            per_sample={k: v[rows] for k, v in result.per_sample.items()},
-            per_trajectory={k: v[rows] for k, v in per_trajectory.items()},
-        )
-
-    train, val = split(slice(0, config.n_train)), split(slice(config.n_train, None))
-    attrs = {
-        "system": module,
-        "entry": entry,
-        "state_names": list(sim.state_names),
-        "state_units": list(sim.state_units),
-        "dt": float(config.dt),
-        "params": dump(config),
-        "seed": params.seed,
-        "system_attrs": sim.attrs(),
-        "fingerprint": simulation_fingerprint(params, entry),
-    }
-    write_trajectories(out, train, val, attrs)
+    with _runner(scheduler, workers) as runner:
+        schema = runner.probe(job)
+        check_disk(out, estimate_bytes(n_traj, n_steps, n_state, schema))
+        sizes = {"train": n_train, "val": n_val}
+        per_traj = {
+            split: {k: np.empty(n, dtype=d) for k, d in schema.per_trajectory.items()}
+            for split, n in sizes.items()
+        }
+        with open_writer(out, "trajectories") as writer:
+            for split, n in sizes.items():
+                writer.put(f"{split}/t", t)
+                writer.create(f"{split}/x", (n, n_steps, n_state), np.float64, chunk_rows=rows)
+                for name, dtype in schema.per_sample.items():
+                    writer.create(f"{split}/{name}", (n, n_steps), dtype, finite=False,
+                                  chunk_rows=rows)
+            job = ChunkJob(module, config, params.seed, t, str(writer.tmp))
+            with progress_bar(f"simulate {entry}", total=n_traj) as advance:
+                for chunk, arrays in runner.run(job, chunks, advance):
+                    for name, values in arrays.items():
+                        per_traj[chunk.split][name][chunk.start:chunk.stop] = values
+            for split in sizes:
+                for name, values in per_traj[split].items():
+                    writer.put(f"{split}/{name}", values, finite=False)
+            writer.attrs.update(trajectory_attrs(
+                {
+                    "system": module,
+                    "entry": entry,
+                    "state_names": list(sim.state_names),
+                    "state_units": list(sim.state_units),
+                    "dt": float(config.dt),
+                    "params": dump(config),
+                    "seed": params.seed,
+                    "system_attrs": sim.attrs(),
+                    "fingerprint": simulation_fingerprint(params, entry),
+                },
+                per_sample=schema.per_sample, per_trajectory=schema.per_trajectory,
+            ))
+        seconds = time.perf_counter() - started
+        describe, n_workers = runner.describe, runner.n_workers
+    left = int(sum(per_traj[s]["left_domain"].sum() for s in sizes
+                   if "left_domain" in per_traj[s]))
     if timing is not None:
         write_timing(timing, {"stage": f"simulate@{entry}", "simulate_seconds": seconds,
-                              "trajectories_per_second": x0.shape[0] / max(seconds, 1e-9)})
-    return {
-        "n_train": config.n_train,
-        "n_val": config.n_val,
-        "n_steps": int(t.size),
-        "left_domain": int(per_trajectory["left_domain"].sum()),
-    }
+                              "trajectories_per_second": n_traj / max(seconds, 1e-9),
+                              "runner": describe, "workers": n_workers,
+                              "drops_per_chunk": rows, "chunks": len(chunks)})
+    return {"n_train": n_train, "n_val": n_val, "n_steps": n_steps, "left_domain": left,
+            "runner": describe, "workers": n_workers, "seconds": seconds}

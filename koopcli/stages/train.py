@@ -21,7 +21,6 @@ from koopcli.io.artefacts import (
     build_system,
     read_rbf,
     read_trajectories,
-    require_fresh,
     write_model,
     write_timing,
 )
@@ -30,6 +29,7 @@ from koopcli.models import FitContext, TrainingSet, get_model
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import progress_bar, say
 from koopcli.seeding import int_seed_for
+from koopcli.stages.freshness import check_rbf, check_trajectories
 
 
 def resolve_device(requested: str) -> str:
@@ -73,31 +73,38 @@ def run(
     spec = get_model(model)
     config = params.model_config_for(entry, model)
     stride = params.stride(entry)
-    data = read_trajectories(trajectories, entry)
+    # EDMD-family fits read the training set chunk by chunk (memory of the lift, not of
+    # the data) and give the in-memory fit bit for bit
+    chunked = spec.estimator.chunked
+    data = read_trajectories(trajectories, entry, lazy=chunked)
+    check_trajectories(params, entry, data)
     inputs: dict[str, str] = {"trajectories": data.fingerprint}
     rbf_members: list[Any] = [None]
     if spec.uses_rbf:
         if rbf is None:
             raise KoopError(f"--rbf: {model!r} lifts with an RBF set; give its path")
         rbf_set = read_rbf(rbf, entry, model)
-        require_fresh(str(rbf), str(trajectories), rbf_set.attrs["inputs"]["trajectories"],
-                      data.fingerprint)
+        check_rbf(params, entry, model, rbf_set, data)
         rbf_members = list(rbf_set.members)
         inputs["rbf"] = rbf_set.fingerprint
     replicates = len(rbf_members) if spec.uses_rbf else int(getattr(config, "replicates", 1))
     split = data.train.strided(stride)
-    if split.x.shape[1] < 2:
+    n_traj, n_steps, _ = split.shape
+    if n_steps < 2:
         raise KoopError(f"train.{entry}.stride={stride} leaves fewer than 2 samples per "
                         f"trajectory")
     sim = build_system(data)
-    train = TrainingSet(split.x, split.length(), sim.focus_mask(split.x, split.per_sample))
+    if chunked:
+        train = split.training_set()
+    else:
+        train = TrainingSet(split.x, split.length(), sim.focus_mask(split.x, split.per_sample))
     if train.n_pairs() == 0:
         raise KoopError(f"train.{entry}.stride={stride} leaves no consecutive pairs inside the "
                         f"task windows; lower it")
     device = resolve_device(config.device) if spec.deep else "cpu"
     fp = fingerprint("train", entry, model, params.seed, stride, dump(config), inputs)
     estimator = spec.estimator(config)
-    say(f"train {model} on {entry}: {split.x.shape[0]} trajectories, {train.n_pairs()} pairs "
+    say(f"train {model} on {entry}: {n_traj} trajectories, {train.n_pairs()} pairs "
         f"in the task windows (stride {stride}), {replicates} member(s), device {device}")
     members, histories, infos, timings = [], [], [], []
     started = time.perf_counter()
@@ -131,6 +138,7 @@ def run(
         "stride": stride,
         "dt_model": float(data.attrs["dt"]) * stride,
         "params": dump(config),
+        "seed": params.seed,
         "spectral_radius": radii,
         "fit_info": infos,
         "inputs": inputs,

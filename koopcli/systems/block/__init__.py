@@ -1,12 +1,15 @@
 """Sliding block on a linear spring with Stribeck friction (paper section VI, eq. 6).
 
-State ``(x, xdot)`` in (m, m/s); ``m xddot = -k x - f(xdot)`` with the Simscape
+State ``(x, xdot)`` in (m, m/s); ``m xddot = -k x - f(xdot) + u`` with the Simscape
 "Translational Friction" law, parameterised by the breakaway velocity ``v_brk``:
-``v_st = v_brk * sqrt(2)`` and ``v_c = v_brk / 10``.
+``v_st = v_brk * sqrt(2)`` and ``v_c = v_brk / 10``. ``u`` (N) is an optional horizontal
+force on the block, held constant over each output interval (zero-order hold); without it
+(``simulate``) the block is the paper's autonomous system.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -22,6 +25,9 @@ from koopcli.systems.base import (
     SimulationResult,
     System,
 )
+from koopcli.systems.block.excitation import random_excitation
+
+__all__ = ["BlockConfig", "SlidingBlock", "StribeckFriction", "random_excitation"]
 
 GRAVITY = 9.81  # m/s^2, used only to express friction defaults as multiples of m g
 
@@ -108,6 +114,23 @@ class StribeckFriction:
             + self.viscous_coefficient
         )
 
+    def force_and_slope(self, v: float) -> tuple[float, float]:
+        """``(f(v), df/dv)`` of one float velocity, with ``math`` instead of numpy: the same
+        eq. (6), ~20x faster per call, for integrators that step one state at a time."""
+        v_st = math.sqrt(2.0) * self.breakaway_velocity
+        v_c = self.breakaway_velocity / 10.0
+        a = math.sqrt(2.0 * math.e) * (self.breakaway_force - self.coulomb_force)
+        r = v / v_st
+        g = math.exp(-r * r)
+        th = math.tanh(v / v_c)
+        force = a * r * g + self.coulomb_force * th + self.viscous_coefficient * v
+        slope = (
+            a * (1.0 - 2.0 * r * r) * g / v_st
+            + self.coulomb_force / v_c * (1.0 - th * th)
+            + self.viscous_coefficient
+        )
+        return force, slope
+
 
 class SlidingBlock(System):
     """The block of Fig. 8: spring to the origin plus Stribeck friction with the ground."""
@@ -152,6 +175,35 @@ class SlidingBlock(System):
         high = np.array([self.config.position_range[1], self.config.velocity_range[1]])
         return rng.uniform(low, high, size=(n, 2))
 
+    def rhs_input(self, t: float, state: np.ndarray, u: float) -> np.ndarray:
+        """d(x, xdot)/dt for one state (2,) under the horizontal force ``u``, N."""
+        x, v = state
+        a = (-self.config.stiffness * x - float(self.friction.force(v)) + u) / self.config.mass
+        return np.array([v, a])
+
+    def _solve(self, state0: np.ndarray, t: np.ndarray, u: float, max_step: float) -> np.ndarray:
+        """Integrate one state (2,) over ``t`` under the constant force ``u``: (t.size, 2).
+
+        ``u == 0`` integrates :meth:`rhs` itself, so the autonomous block takes exactly the
+        code path (and gives exactly the bytes) it always did. The Jacobian does not depend
+        on a constant force. Raises ``RuntimeError`` with the integrator's message.
+        """
+        fun = self.rhs if u == 0.0 else (lambda tt, s: self.rhs_input(tt, s, u))
+        sol = solve_ivp(
+            fun,
+            (float(t[0]), float(t[-1])),
+            state0,
+            method=self.config.method,
+            t_eval=t,
+            jac=self.jacobian,
+            rtol=self.config.rtol,
+            atol=self.config.atol,
+            max_step=max_step,
+        )
+        if not sol.success:
+            raise RuntimeError(sol.message)
+        return sol.y.T
+
     def simulate(
         self, x0: np.ndarray, t: np.ndarray, progress: ProgressCallback | None = None
     ) -> SimulationResult:
@@ -159,26 +211,71 @@ class SlidingBlock(System):
         out = np.empty((x0.shape[0], t.size, 2))
         max_step = float(t[1] - t[0]) if t.size > 1 else np.inf
         for i, state0 in enumerate(x0):
-            sol = solve_ivp(
-                self.rhs,
-                (float(t[0]), float(t[-1])),
-                state0,
-                method=self.config.method,
-                t_eval=t,
-                jac=self.jacobian,
-                rtol=self.config.rtol,
-                atol=self.config.atol,
-                max_step=max_step,
-            )
-            if not sol.success:
+            try:
+                out[i] = self._solve(state0, t, 0.0, max_step)
+            except RuntimeError as err:
                 raise SimulationError(
                     f"simulate.block: trajectory {i} from {state0.tolist()} failed "
-                    f"({sol.message}); try another simulate.block.method or a looser rtol"
-                )
-            out[i] = sol.y.T
+                    f"({err}); try another simulate.block.method or a looser rtol"
+                ) from None
             if progress is not None:
                 progress(1)
         return SimulationResult(t=t, x=out)
+
+    def simulate_input(self, x0: np.ndarray, t: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Trajectories under a zero-order-hold force.
+
+        ``x0`` (n_traj, 2) or (2,); ``t`` (n_steps,) s, uniform; ``u`` (n_traj, n_steps - 1)
+        or (n_steps - 1,) N, ``u[i, j]`` acting on ``[t_j, t_{j+1})``. Each run of equal
+        inputs is one integration (a piecewise-constant excitation restarts the integrator
+        only where the force jumps); an all-zero ``u`` is :meth:`simulate` bit for bit.
+        Returns states (n_traj, n_steps, 2).
+        """
+        x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
+        t = np.asarray(t, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        if u.ndim == 1:
+            u = np.broadcast_to(u, (x0.shape[0], u.size))
+        if u.shape != (x0.shape[0], t.size - 1):
+            raise ValueError(
+                f"u has shape {u.shape}; for {x0.shape[0]} trajectories on {t.size} samples "
+                f"it needs ({x0.shape[0]}, {t.size - 1}): one force per output interval"
+            )
+        if not np.all(np.isfinite(u)):
+            raise ValueError("u holds a NaN or an infinite force")
+        out = np.empty((x0.shape[0], t.size, 2))
+        max_step = float(t[1] - t[0]) if t.size > 1 else np.inf
+        for i, state0 in enumerate(x0):
+            # Runs of equal force: [start, stop) interval indices.
+            jumps = np.flatnonzero(np.diff(u[i]) != 0.0) + 1
+            starts = np.concatenate([[0], jumps])
+            stops = np.concatenate([jumps, [u.shape[1]]])
+            state = state0
+            for a, b in zip(starts, stops, strict=True):
+                try:
+                    seg = self._solve(state, t[a : b + 1], float(u[i, a]), max_step)
+                except RuntimeError as err:
+                    raise SimulationError(
+                        f"block with input: trajectory {i} failed on [{t[a]:.3f}, {t[b]:.3f}] s "
+                        f"under u={u[i, a]:.3f} N ({err}); try another method or a looser rtol"
+                    ) from None
+                # The first segment keeps the integrator's own first sample (LSODA's t_eval
+                # interpolation can differ from x0 by an ulp): what simulate() returns.
+                lo = 0 if a == 0 else 1
+                out[i, a + lo : b + 1] = seg[lo:]
+                state = seg[-1]
+        return out
+
+    def step(self, x: np.ndarray, u: float, dt: float) -> np.ndarray:
+        """The state (2,) after ``dt`` s from ``x`` (2,) under the constant force ``u`` (N):
+        one zero-order-hold interval of the true simulator, for closed loop."""
+        t = np.array([0.0, float(dt)])
+        try:
+            return self._solve(np.asarray(x, dtype=np.float64), t, float(u), float(dt))[-1]
+        except RuntimeError as err:
+            raise SimulationError(
+                f"block step from {np.asarray(x).tolist()} under u={u} N failed ({err})"
+            ) from None
 
     def attrs(self) -> dict[str, float]:
         return {

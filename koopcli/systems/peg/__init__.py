@@ -1,11 +1,13 @@
 """Dynamic peg insertion on a chamfer (paper section V): one package, one job per module.
 
 ``system`` (the :class:`Peg` and its params), ``geometry`` (shape and physics slots),
-``contact`` (contact kinematics and forces), ``jacobian`` (their analytic Jacobian),
-``rodas``/``flight``/``integrate`` (the compiled integrator and exact free flight),
-``metrics`` (contact labels, two-point contact, energy), ``task`` (the study's task
-windows and outcomes), ``outcomes`` (phases), ``dopri`` (the explicit reference
-integrator kept for comparison).
+``contact`` (contact kinematics and forces, the right-hand side ``rhs``), ``jacobian``
+(its analytic Jacobian ``rhs_jacobian``), ``rodas`` (the Rosenbrock integrator of one
+drop), ``flight`` (exact free flight),
+``integrate`` (many drops on all cores, and the scipy reference path), ``metrics``
+(contact labels, two-point contact, energy), ``task`` (the study's task windows and
+outcomes), ``outcomes`` (phases). The names below are the package's public surface;
+the compiled kernels that the modules share are public in their modules.
 """
 
 from koopcli.systems.peg.geometry import PegGeometry, PegPhysics, chamfer_outline

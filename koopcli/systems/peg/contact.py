@@ -79,8 +79,8 @@ LABEL_OTHER = 3
 
 # Peg corners in body coordinates, as multiples of (w/2, L/2):
 # 0 bottom-left, 1 bottom-right, 2 top-right, 3 top-left.
-_CORNER_SX = (-1.0, 1.0, 1.0, -1.0)
-_CORNER_SY = (-1.0, -1.0, 1.0, 1.0)
+CORNER_SX = (-1.0, 1.0, 1.0, -1.0)
+CORNER_SY = (-1.0, -1.0, 1.0, 1.0)
 # Peg sides 0 bottom, 1 right, 2 top, 3 left: the corners at u = 0 and u = length.
 _SIDE_START = (0, 1, 3, 0)
 _SIDE_END = (1, 2, 2, 3)
@@ -125,7 +125,7 @@ def _sd_left(g, px, py):
 
 
 @njit(cache=True)
-def _sd_block(g, block, px, py):
+def sd_block(g, block, px, py):
     """``_sd_left`` for block 0 (left), 1 (right, the mirror image) or 2 (hole bottom)."""
     if block == 0:
         return _sd_left(g, px, py)
@@ -136,7 +136,7 @@ def _sd_block(g, block, px, py):
 
 
 @njit(cache=True)
-def _inside_lines(g, block, px, py):
+def inside_lines(g, block, px, py):
     """Cheap necessary condition for the point to be inside ``block``.
 
     The roundings only remove material, so a point outside any of a block's bounding
@@ -149,7 +149,7 @@ def _inside_lines(g, block, px, py):
 
 
 @njit(cache=True)
-def _disk(g, j):
+def edge_disk(g, j):
     """Rounded edge ``j`` (0 A left, 1 C left, 2 A right, 3 C right): centre, radius.
 
     A sharp ``A`` is a disc of radius 0: its centre is the vertex.
@@ -164,7 +164,7 @@ def _disk(g, j):
 
 
 @njit(cache=True)
-def _side(g, k, xi_x, xi_y):
+def peg_side(g, k, xi_x, xi_y):
     """A point ``xi`` (body frame) against peg side ``k`` (0 bottom, 1 right, 2 top, 3 left).
 
     Returns ``(d, u, length, mx, my, tx, ty, s_axis)``: signed distance of ``xi`` from
@@ -208,7 +208,7 @@ def _window(u, length, fade):
 
 
 @njit(cache=True)
-def _disk_side_active(g, d, u, length, delta):
+def disk_side_active(g, d, u, length, delta):
     """Does the disc (centre at distance ``d`` from the side line, foot at ``u``) press
     into this side?
 
@@ -225,7 +225,7 @@ def _disk_side_active(g, d, u, length, delta):
 
 
 @njit(cache=True)
-def _normal_force(p, delta, ddelta):
+def normal_force(p, delta, ddelta):
     """Normal force magnitude, N, clamped so contact never pulls."""
     if p[P_MODEL] == 0.0:
         n = p[P_K] * delta + p[P_C] * ddelta
@@ -235,7 +235,7 @@ def _normal_force(p, delta, ddelta):
 
 
 @njit(cache=True)
-def _rhs(g, p, y, out):
+def rhs(g, p, y, out):
     """Time derivative of the state ``y`` (6,) written into ``out`` (6,)."""
     cth = math.cos(y[2])
     sth = math.sin(y[2])
@@ -249,8 +249,8 @@ def _rhs(g, p, y, out):
     fy = 0.0
     tq = 0.0
     for i in range(4):
-        bx = _CORNER_SX[i] * hw
-        by = _CORNER_SY[i] * hl
+        bx = CORNER_SX[i] * hw
+        by = CORNER_SY[i] * hl
         rx = cth * bx - sth * by
         ry = sth * bx + cth * by
         px = y[0] + rx
@@ -258,12 +258,12 @@ def _rhs(g, p, y, out):
         vpx = vx - om * ry
         vpy = vy + om * rx
         for block in range(3):
-            if not _inside_lines(g, block, px, py):
+            if not inside_lines(g, block, px, py):
                 continue
-            sd, nx, ny, _ = _sd_block(g, block, px, py)
+            sd, nx, ny, _ = sd_block(g, block, px, py)
             if sd >= 0.0:
                 continue
-            n = _normal_force(p, -sd, -(nx * vpx + ny * vpy))
+            n = normal_force(p, -sd, -(nx * vpx + ny * vpy))
             ft = -mu * n * math.tanh((nx * vpy - ny * vpx) / veps)
             cfx = n * nx - ft * ny
             cfy = n * ny + ft * nx
@@ -274,7 +274,7 @@ def _rhs(g, p, y, out):
     vbx = cth * vx + sth * vy
     vby = -sth * vx + cth * vy
     for j in range(4):
-        ox, oy, r = _disk(g, j)
+        ox, oy, r = edge_disk(g, j)
         dx = ox - y[0]
         dy = oy - y[1]
         xi_x = cth * dx + sth * dy
@@ -282,16 +282,16 @@ def _rhs(g, p, y, out):
         if abs(xi_x) > hw + r or abs(xi_y) > hl + r:
             continue
         for side in range(4):
-            d, u, length, mx, my, tx, ty, _ = _side(g, side, xi_x, xi_y)
+            d, u, length, mx, my, tx, ty, _ = peg_side(g, side, xi_x, xi_y)
             delta = r - d
-            if not _disk_side_active(g, d, u, length, delta):
+            if not disk_side_active(g, d, u, length, delta):
                 continue
             w, dw = _window(u, length, g[G_FADE])
             qx = xi_x - d * mx
             qy = xi_y - d * my
             vqx = vbx - om * qy
             vqy = vby + om * qx
-            n = _normal_force(p, delta, mx * vqx + my * vqy)
+            n = normal_force(p, delta, mx * vqx + my * vqy)
             ft = -mu * w * n * math.tanh((tx * vqx + ty * vqy) / veps)
             # Along the normal: -W N (spring inside N); along the side: the window's
             # slope (gradient of W k delta^2 / 2, acting at xi) and friction (at q).
@@ -321,31 +321,31 @@ def _contact_potential(g, p, y):
     hl = 0.5 * g[G_L]
     e = 0.0
     for i in range(4):
-        bx = _CORNER_SX[i] * hw
-        by = _CORNER_SY[i] * hl
+        bx = CORNER_SX[i] * hw
+        by = CORNER_SY[i] * hl
         px = y[0] + cth * bx - sth * by
         py = y[1] + sth * bx + cth * by
         for block in range(3):
-            sd, _, _, _ = _sd_block(g, block, px, py)
+            sd, _, _, _ = sd_block(g, block, px, py)
             if sd < 0.0:
                 e += 0.5 * p[P_K] * sd * sd
     for j in range(4):
-        ox, oy, r = _disk(g, j)
+        ox, oy, r = edge_disk(g, j)
         dx = ox - y[0]
         dy = oy - y[1]
         xi_x = cth * dx + sth * dy
         xi_y = -sth * dx + cth * dy
         for side in range(4):
-            d, u, length, _, _, _, _, _ = _side(g, side, xi_x, xi_y)
+            d, u, length, _, _, _, _, _ = peg_side(g, side, xi_x, xi_y)
             delta = r - d
-            if _disk_side_active(g, d, u, length, delta):
+            if disk_side_active(g, d, u, length, delta):
                 w, _ = _window(u, length, g[G_FADE])
                 e += 0.5 * p[P_K] * w * delta * delta
     return e
 
 
 @njit(cache=True)
-def _clearance(g, y):
+def gap_lower_bound(g, y):
     """Lower bound on the gap between peg and environment, m (<= 0 when touching)."""
     cth = math.cos(y[2])
     sth = math.sin(y[2])
@@ -353,15 +353,15 @@ def _clearance(g, y):
     hl = 0.5 * g[G_L]
     gap = np.inf
     for i in range(4):
-        bx = _CORNER_SX[i] * hw
-        by = _CORNER_SY[i] * hl
+        bx = CORNER_SX[i] * hw
+        by = CORNER_SY[i] * hl
         px = y[0] + cth * bx - sth * by
         py = y[1] + sth * bx + cth * by
         for block in range(3):
-            sd, _, _, _ = _sd_block(g, block, px, py)
+            sd, _, _, _ = sd_block(g, block, px, py)
             gap = min(gap, sd)
     for j in range(4):
-        ox, oy, r = _disk(g, j)
+        ox, oy, r = edge_disk(g, j)
         dx = ox - y[0]
         dy = oy - y[1]
         ex = max(abs(cth * dx + sth * dy) - hw, 0.0)
@@ -398,12 +398,12 @@ def _sample_info(g, y):
     depth = -np.inf
     pen = 0.0
     for i in range(4):
-        bx = _CORNER_SX[i] * hw
-        by = _CORNER_SY[i] * hl
+        bx = CORNER_SX[i] * hw
+        by = CORNER_SY[i] * hl
         px = y[0] + cth * bx - sth * by
         py = y[1] + sth * bx + cth * by
         for block in range(3):
-            sd, _, _, f = _sd_block(g, block, px, py)
+            sd, _, _, f = sd_block(g, block, px, py)
             if sd >= 0.0:
                 continue
             pen = max(pen, -sd)
@@ -420,16 +420,16 @@ def _sample_info(g, y):
                 else:
                     hole_right = True
     for j in range(4):
-        ox, oy, r = _disk(g, j)
+        ox, oy, r = edge_disk(g, j)
         dx = ox - y[0]
         dy = oy - y[1]
         xi_x = cth * dx + sth * dy
         xi_y = -sth * dx + cth * dy
         is_c = j == 1 or j == 3
         for side in range(4):
-            d, u, length, _, _, _, _, s_axis = _side(g, side, xi_x, xi_y)
+            d, u, length, _, _, _, _, s_axis = peg_side(g, side, xi_x, xi_y)
             delta = r - d
-            if not _disk_side_active(g, d, u, length, delta):
+            if not disk_side_active(g, d, u, length, delta):
                 continue
             pen = max(pen, delta)
             if is_c:
@@ -466,7 +466,7 @@ def _sample_info(g, y):
 
 
 @njit(cache=True, parallel=True)
-def _sample_info_batch(g, x, labels, two_point, depth, pen):
+def sample_info_batch(g, x, labels, two_point, depth, pen):
     """``_sample_info`` over states ``x`` (n, 6), filling the (n,) outputs."""
     for i in prange(x.shape[0]):
         lab, tp, dep, pe = _sample_info(g, x[i])
@@ -484,21 +484,21 @@ def _bottom_corners_in_hole(g, y):
     hw = 0.5 * g[G_W]
     hl = 0.5 * g[G_L]
     for i in range(2):
-        py = y[1] + sth * _CORNER_SX[i] * hw - cth * hl
+        py = y[1] + sth * CORNER_SX[i] * hw - cth * hl
         if not py < g[G_YC]:
             return False
     return abs(y[0]) < g[G_A]
 
 
 @njit(cache=True)
-def _rhs_batch(g, p, x, out):
-    """``_rhs`` over states ``x`` (n, 6) into ``out`` (n, 6)."""
+def rhs_batch(g, p, x, out):
+    """``rhs`` over states ``x`` (n, 6) into ``out`` (n, 6)."""
     for i in range(x.shape[0]):
-        _rhs(g, p, x[i], out[i])
+        rhs(g, p, x[i], out[i])
 
 
 @njit(cache=True)
-def _energy_batch(g, p, x, out):
+def energy_batch(g, p, x, out):
     """Kinetic + gravitational + contact energy of states ``x`` (n, 6) into ``out`` (n,), J."""
     m = p[P_M]
     for i in range(x.shape[0]):
@@ -508,19 +508,19 @@ def _energy_batch(g, p, x, out):
 
 
 @njit(cache=True)
-def _inserted_batch(g, x, out):
+def inserted_batch(g, x, out):
     """``_bottom_corners_in_hole`` over states ``x`` (n, 6) into ``out`` (n,)."""
     for i in range(x.shape[0]):
         out[i] = _bottom_corners_in_hole(g, x[i])
 
 
 @njit(cache=True)
-def _sd_batch(g, pts, out_sd, out_n, out_f):
+def sd_batch(g, pts, out_sd, out_n, out_f):
     """Signed distance of points (n, 2) to the whole environment: min over blocks."""
     for i in range(pts.shape[0]):
         best = np.inf
         for block in range(3):
-            sd, nx, ny, f = _sd_block(g, block, pts[i, 0], pts[i, 1])
+            sd, nx, ny, f = sd_block(g, block, pts[i, 0], pts[i, 1])
             if sd < best:
                 best = sd
                 out_n[i, 0] = nx

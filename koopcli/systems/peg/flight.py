@@ -6,12 +6,12 @@ import math
 
 from numba import njit
 
-from koopcli.systems.peg.contact import _clearance
+from koopcli.systems.peg.contact import gap_lower_bound
 from koopcli.systems.peg.geometry import G_L, G_W, P_G
 
 
 @njit(cache=True)
-def _ballistic(p, y, dt, out):
+def ballistic(p, y, dt, out):
     """Advance state ``y`` (6,) by ``dt`` (s) of free flight into ``out`` (6,)."""
     g = p[P_G]
     out[0] = y[0] + y[3] * dt
@@ -23,7 +23,7 @@ def _ballistic(p, y, dt, out):
 
 
 @njit(cache=True)
-def _free_for(g, p, y, dt):
+def free_for(g, p, y, dt):
     """True if the peg cannot touch anything within ``dt`` (s) of free flight from ``y``.
 
     No point of the peg moves further than ``(|v| + g dt) dt + |omega| R dt`` (``R`` the
@@ -32,4 +32,4 @@ def _free_for(g, p, y, dt):
     speed = math.sqrt(y[3] * y[3] + y[4] * y[4]) + p[P_G] * dt
     half_diagonal = 0.5 * math.sqrt(g[G_W] * g[G_W] + g[G_L] * g[G_L])
     reach = speed * dt + abs(y[5]) * half_diagonal * dt + 1e-12
-    return _clearance(g, y) > reach
+    return gap_lower_bound(g, y) > reach

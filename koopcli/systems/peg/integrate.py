@@ -1,10 +1,9 @@
 """Integration of many peg drops: the compiled fast path and the scipy reference path.
 
 Fast path: one drop per numba thread (``prange``), each with its own adaptive
-Rosenbrock integrator (:mod:`rodas`; Dormand-Prince, :mod:`dopri`, is kept for
-comparison). Two safeguards shared by both:
+Rosenbrock integrator (:mod:`rodas`). Two safeguards:
 
-* out of contact no step is longer than the output interval (RODAS, in contact, bounds
+* out of contact no step is longer than the output interval (in contact RODAS bounds
   instead how far a step moves the peg): after a long free flight a large step could
   carry a corner through the rounded tip at C without ever sampling a force;
 * an output interval in which the peg provably cannot touch anything is advanced by
@@ -13,31 +12,28 @@ comparison). Two safeguards shared by both:
 Reference path: ``scipy.integrate.solve_ivp`` per drop (LSODA or Radau) on the same
 compiled right-hand side, with the analytic Jacobian (scipy's finite differences can
 overflow after a long free flight, where the Jacobian's position columns vanish) and
-the step capped at the output interval.
+the step capped at the output interval. (An explicit Dormand-Prince path, kept for
+comparison, lives outside the package in ``benchmarks/reference/peg_dopri.py``.)
 
 All kernels are compiled with ``cache=True``. numba's cache does not see edits to a
-callee in another module: after changing ``contact``, ``jacobian``,
-``flight``, ``rodas`` or ``dopri``, delete
-``koopcli/systems/peg/__pycache__/*.nb[ic]`` or the old kernels keep running.
+callee in another module: after changing ``contact``, ``jacobian``, ``flight`` or
+``rodas``, delete ``koopcli/systems/peg/__pycache__/*.nb[ic]`` or the old kernels keep
+running.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
 
 import numpy as np
 from numba import get_num_threads, njit, prange
 from scipy.integrate import solve_ivp
 
-from koopcli.systems.peg.contact import _rhs
-from koopcli.systems.peg.dopri import _dopri_one
-from koopcli.systems.peg.jacobian import _rhs_jac
-from koopcli.systems.peg.rodas import _rodas_one
+from koopcli.systems.peg.contact import rhs
+from koopcli.systems.peg.jacobian import rhs_jacobian
+from koopcli.systems.peg.rodas import rodas_one
 
-FastMethod = Literal["rodas", "dopri5"]
-
-_STATUS_MESSAGES = {
+STATUS_MESSAGES = {
     2: "it used up max_steps steps",
     3: "the state became non-finite",
 }
@@ -50,19 +46,13 @@ class IntegrationError(RuntimeError):
 @njit(cache=True, parallel=True)
 def _rodas_batch(g, p, x0, t, rtol, atol, max_steps, out, stats, status):
     for i in prange(x0.shape[0]):
-        status[i] = _rodas_one(g, p, x0[i], t, rtol, atol, max_steps, out[i], stats[i])
-
-
-@njit(cache=True, parallel=True)
-def _dopri_batch(g, p, x0, t, rtol, atol, max_steps, out, stats, status):
-    for i in prange(x0.shape[0]):
-        status[i] = _dopri_one(g, p, x0[i], t, rtol, atol, max_steps, out[i], stats[i])
+        status[i] = rodas_one(g, p, x0[i], t, rtol, atol, max_steps, out[i], stats[i])
 
 
 @njit(cache=True)
 def _rhs_new(g, p, y):
     out = np.empty(6)
-    _rhs(g, p, y, out)
+    rhs(g, p, y, out)
     return out
 
 
@@ -70,7 +60,7 @@ def _rhs_new(g, p, y):
 def _jac_new(g, p, y):
     f = np.empty(6)
     out = np.empty((6, 6))
-    _rhs_jac(g, p, y, f, out)
+    rhs_jacobian(g, p, y, f, out)
     return out
 
 
@@ -82,7 +72,6 @@ def integrate_fast(
     rtol: float,
     atol: float | np.ndarray,
     progress: Callable[[int], None] | None = None,
-    method: FastMethod = "rodas",
     max_steps: int = 2_000_000,
     stats: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -102,8 +91,6 @@ def integrate_fast(
         Absolute tolerance, SI units of each state component.
     progress : callable, optional
         Called with the number of drops just finished, after each chunk.
-    method : {"rodas", "dopri5"}
-        Integrator for each drop.
     max_steps : int
         Step budget per drop.
     stats : ndarray of int64, shape (n_traj, 4), optional
@@ -114,7 +101,6 @@ def integrate_fast(
     -------
     ndarray, shape (n_traj, n_steps, 6)
     """
-    batch = {"rodas": _rodas_batch, "dopri5": _dopri_batch}[method]
     atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=np.float64), (6,)))
     x0 = np.ascontiguousarray(x0, dtype=np.float64)
     t = np.ascontiguousarray(t, dtype=np.float64)
@@ -126,13 +112,15 @@ def integrate_fast(
     chunk = max(1, 4 * get_num_threads())
     for lo in range(0, n_traj, chunk):
         hi = min(n_traj, lo + chunk)
-        batch(g, p, x0[lo:hi], t, rtol, atol, max_steps, out[lo:hi], st[lo:hi], status[lo:hi])
+        _rodas_batch(
+            g, p, x0[lo:hi], t, rtol, atol, max_steps, out[lo:hi], st[lo:hi], status[lo:hi]
+        )
         bad = np.flatnonzero(status[lo:hi])
         if bad.size:
             i = lo + int(bad[0])
             raise IntegrationError(
                 f"peg drop {i} (x0={x0[i].tolist()}) failed: "
-                f"{_STATUS_MESSAGES[int(status[i])]}; lower stiffness, raise "
+                f"{STATUS_MESSAGES[int(status[i])]}; lower stiffness, raise "
                 "friction_velocity or loosen rtol/atol"
             )
         if progress is not None:

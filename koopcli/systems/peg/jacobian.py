@@ -1,11 +1,11 @@
-"""Analytic Jacobian of the peg's right-hand side (:func:`contact._rhs`).
+"""Analytic Jacobian of the peg's right-hand side (:func:`contact.rhs`).
 
 The Rosenbrock fast path needs an exact Jacobian every step (its order conditions
 assume one), and ``solve_ivp`` needs a trustworthy one: both call :func:`_jac`. It
-differentiates the same contact terms as ``_rhs``, term by term, one state column at a
+differentiates the same contact terms as ``rhs``, term by term, one state column at a
 time; ``tests/test_peg_contact.py`` checks it against central differences.
 
-Notation as in ``_rhs``: state ``(X, Y, theta, VX, VY, omega)``; for a corner contact the
+Notation as in ``rhs``: state ``(X, Y, theta, VX, VY, omega)``; for a corner contact the
 corner offset ``r = R b``, point ``P = X + r`` with velocity ``vP = V + omega J r``
 (``J`` the quarter turn), outward normal ``n`` with ``dn/dP = (I - n n^T) / rho`` on a
 rounded edge (``rho`` the distance of ``P`` from the rounding's centre) and zero on a
@@ -22,16 +22,16 @@ import math
 from numba import njit
 
 from koopcli.systems.peg.contact import (
-    _CORNER_SX,
-    _CORNER_SY,
+    CORNER_SX,
+    CORNER_SY,
     F_ARC_A,
     F_ARC_C,
-    _disk,
-    _disk_side_active,
-    _inside_lines,
-    _normal_force,
-    _sd_block,
-    _side,
+    disk_side_active,
+    edge_disk,
+    inside_lines,
+    normal_force,
+    peg_side,
+    sd_block,
 )
 from koopcli.systems.peg.geometry import (
     G_FADE,
@@ -82,10 +82,10 @@ def _normal_force_grad(p, delta, ddelta):
 
 
 @njit(cache=True)
-def _rhs_jac(g, p, y, f, jac):
+def rhs_jacobian(g, p, y, f, jac):
     """Right-hand side ``f`` (6,) and its Jacobian ``jac`` (6, 6) at the state ``y`` (6,).
 
-    ``f`` equals ``contact._rhs`` up to round-off; computing both in one pass
+    ``f`` equals ``contact.rhs`` up to round-off; computing both in one pass
     shares the contact geometry.
     """
     for i in range(6):
@@ -109,8 +109,8 @@ def _rhs_jac(g, p, y, f, jac):
     tq_all = 0.0
 
     for i in range(4):
-        bx = _CORNER_SX[i] * hw
-        by = _CORNER_SY[i] * hl
+        bx = CORNER_SX[i] * hw
+        by = CORNER_SY[i] * hl
         rx = cth * bx - sth * by
         ry = sth * bx + cth * by
         px = y[0] + rx
@@ -118,14 +118,14 @@ def _rhs_jac(g, p, y, f, jac):
         vpx = vx - om * ry
         vpy = vy + om * rx
         for block in range(3):
-            if not _inside_lines(g, block, px, py):
+            if not inside_lines(g, block, px, py):
                 continue
-            sd, nx, ny, feature = _sd_block(g, block, px, py)
+            sd, nx, ny, feature = sd_block(g, block, px, py)
             if sd >= 0.0:
                 continue
             delta = -sd
             ddelta = -(nx * vpx + ny * vpy)
-            n = _normal_force(p, delta, ddelta)
+            n = normal_force(p, delta, ddelta)
             dn_dd, dn_ddd = _normal_force_grad(p, delta, ddelta)
             if n <= 0.0:
                 dn_dd = 0.0
@@ -182,7 +182,7 @@ def _rhs_jac(g, p, y, f, jac):
     vbx = cth * vx + sth * vy
     vby = -sth * vx + cth * vy
     for j in range(4):
-        ox, oy, r = _disk(g, j)
+        ox, oy, r = edge_disk(g, j)
         dx = ox - y[0]
         dy = oy - y[1]
         xi_x = cth * dx + sth * dy
@@ -190,9 +190,9 @@ def _rhs_jac(g, p, y, f, jac):
         if abs(xi_x) > hw + r or abs(xi_y) > hl + r:
             continue
         for side in range(4):
-            d, u, length, mx, my, tx, ty, _ = _side(g, side, xi_x, xi_y)
+            d, u, length, mx, my, tx, ty, _ = peg_side(g, side, xi_x, xi_y)
             delta = r - d
-            if not _disk_side_active(g, d, u, length, delta):
+            if not disk_side_active(g, d, u, length, delta):
                 continue
             w, dw, ddw = _window2(u, length, g[G_FADE])
             qx = xi_x - d * mx
@@ -200,7 +200,7 @@ def _rhs_jac(g, p, y, f, jac):
             vqx = vbx - om * qy
             vqy = vby + om * qx
             ddelta = mx * vqx + my * vqy
-            n = _normal_force(p, delta, ddelta)
+            n = normal_force(p, delta, ddelta)
             dn_dd, dn_ddd = _normal_force_grad(p, delta, ddelta)
             if n <= 0.0:
                 dn_dd = 0.0

@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from koopcli.systems.peg.contact import (
-    _energy_batch,
-    _inserted_batch,
-    _rhs_batch,
-    _sample_info_batch,
-    _sd_batch,
+    energy_batch,
+    inserted_batch,
+    rhs_batch,
+    sample_info_batch,
+    sd_batch,
 )
 from koopcli.systems.peg.geometry import PegGeometry, PegPhysics
 
@@ -40,7 +40,7 @@ def _sample_info(geometry: PegGeometry, x: np.ndarray):
     two_point = np.empty(n, dtype=np.bool_)
     depth = np.empty(n, dtype=np.float64)
     pen = np.empty(n, dtype=np.float64)
-    _sample_info_batch(geometry.as_array(), flat, labels, two_point, depth, pen)
+    sample_info_batch(geometry.as_array(), flat, labels, two_point, depth, pen)
     return (
         labels.reshape(lead),
         two_point.reshape(lead),
@@ -126,7 +126,7 @@ def is_inserted(geometry: PegGeometry, x_traj: np.ndarray) -> np.ndarray:
         raise ValueError(f"x_traj must have shape (n_traj, n_steps, 6), got {x_traj.shape}")
     last, _ = _flat_states(x_traj[:, -1, :])
     out = np.empty(last.shape[0], dtype=np.bool_)
-    _inserted_batch(geometry.as_array(), last, out)
+    inserted_batch(geometry.as_array(), last, out)
     return out
 
 
@@ -134,7 +134,7 @@ def mechanical_energy(geometry: PegGeometry, physics: PegPhysics, x: np.ndarray)
     """Kinetic + gravitational (zero at ``y = 0``) + contact-spring energy, J, shape (...)."""
     flat, lead = _flat_states(x)
     out = np.empty(flat.shape[0])
-    _energy_batch(geometry.as_array(), physics.as_array(geometry), flat, out)
+    energy_batch(geometry.as_array(), physics.as_array(geometry), flat, out)
     return out.reshape(lead)
 
 
@@ -142,7 +142,7 @@ def state_derivative(geometry: PegGeometry, physics: PegPhysics, x: np.ndarray) 
     """Right-hand side of the equations of motion, shape (..., 6), SI units."""
     flat, lead = _flat_states(x)
     out = np.empty_like(flat)
-    _rhs_batch(geometry.as_array(), physics.as_array(geometry), flat, out)
+    rhs_batch(geometry.as_array(), physics.as_array(geometry), flat, out)
     return out.reshape(*lead, 6)
 
 
@@ -175,5 +175,5 @@ def signed_distance(
     sd = np.empty(flat.shape[0])
     normal = np.empty((flat.shape[0], 2))
     feature = np.empty(flat.shape[0], dtype=np.int64)
-    _sd_batch(geometry.as_array(), flat, sd, normal, feature)
+    sd_batch(geometry.as_array(), flat, sd, normal, feature)
     return sd.reshape(lead), normal.reshape(*lead, 2), feature.reshape(lead)

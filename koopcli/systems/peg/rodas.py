@@ -16,7 +16,7 @@ Step-size rules, besides the error estimate:
   the output interval and output intervals stay aligned for the ballistic shortcut;
 * in contact, a step may span several output times (which are filled from the dense
   output) but moves no point of the peg further than 5% of the shortest length over
-  which a contact force turns or fades (:func:`_feature_length`), so no corner can
+  which a contact force turns or fades (:func:`feature_length`), so no corner can
   skip across a rounded edge, nor a contact across a side's fade, between force
   evaluations.
 """
@@ -28,10 +28,10 @@ import math
 import numpy as np
 from numba import njit
 
-from koopcli.systems.peg.contact import _rhs
-from koopcli.systems.peg.flight import _ballistic, _free_for
+from koopcli.systems.peg.contact import rhs
+from koopcli.systems.peg.flight import ballistic, free_for
 from koopcli.systems.peg.geometry import G_FADE, G_L, G_RA, G_RC, G_W
-from koopcli.systems.peg.jacobian import _rhs_jac
+from koopcli.systems.peg.jacobian import rhs_jacobian
 
 _GAMMA = 0.25
 _A21 = 1.544
@@ -82,13 +82,13 @@ _FAC_MAX = 5.0
 # the order; a step this short is taken whatever its error estimate.
 _H_MIN = 1e-13
 # Longest step, in output intervals, and largest move of a peg point per step in
-# contact, as a fraction of _feature_length.
+# contact, as a fraction of feature_length.
 _H_MAX_INTERVALS = 50.0
 _MOVE_FRACTION = 0.05
 
 
 @njit(cache=True)
-def _feature_length(g):
+def feature_length(g):
     """Shortest length over which a contact force turns or fades, m.
 
     A corner crossing a rounded edge of radius ``r`` sees its normal turn over an arc
@@ -162,9 +162,13 @@ def _solve(jac, diag, s, piv, b):
 
 
 @njit(cache=True)
-def _rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
+def rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
     """Integrate one drop from ``x0`` (6,) onto the grid ``t`` (n,) into ``out`` (n, 6).
 
+    The right-hand side and its Jacobian are ``contact.rhs`` and
+    ``jacobian.rhs_jacobian``, imported rather than passed in: numba 0.68 cannot cache
+    a kernel that takes or passes a jitted function as an argument (the dispatcher is
+    keyed by a per-process id), so every run would recompile the integrator.
     ``rtol`` is scalar, ``atol`` per state component (6,).
 
     ``stats`` (4,) receives RHS evaluations, accepted steps, rejected steps and
@@ -189,7 +193,7 @@ def _rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
     dt0 = t[1] - t[0]
     h = dt0
     h_cap = _H_MAX_INTERVALS * dt0
-    move = _MOVE_FRACTION * _feature_length(g)
+    move = _MOVE_FRACTION * feature_length(g)
     half_diagonal = 0.5 * math.sqrt(g[G_W] * g[G_W] + g[G_L] * g[G_L])
     err_old = 1e-4
     n_rhs = 0
@@ -204,8 +208,8 @@ def _rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
     rejected = False
     touching = False
     while m < n_t:
-        if aligned and _free_for(g, p, y, t[m] - tcur):
-            _ballistic(p, y, t[m] - tcur, ynew)
+        if aligned and free_for(g, p, y, t[m] - tcur):
+            ballistic(p, y, t[m] - tcur, ynew)
             y[:] = ynew
             tcur = t[m]
             out[m] = y
@@ -217,7 +221,7 @@ def _rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
             status = 2
             break
         if not fresh:
-            _rhs_jac(g, p, y, f0, jac)
+            rhs_jacobian(g, p, y, f0, jac)
             n_rhs += 1
             # Only contact forces depend on the state: a zero force Jacobian means
             # nothing is touching (or only pressing with zero force).
@@ -251,32 +255,32 @@ def _rodas_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
         _solve(jac, diag, s, piv, k1)
         for i in range(n):
             arg[i] = y[i] + _A21 * k1[i]
-        _rhs(g, p, arg, k2)
+        rhs(g, p, arg, k2)
         for i in range(n):
             k2[i] += _C21 * k1[i] * ih
         _solve(jac, diag, s, piv, k2)
         for i in range(n):
             arg[i] = y[i] + _A31 * k1[i] + _A32 * k2[i]
-        _rhs(g, p, arg, k3)
+        rhs(g, p, arg, k3)
         for i in range(n):
             k3[i] += (_C31 * k1[i] + _C32 * k2[i]) * ih
         _solve(jac, diag, s, piv, k3)
         for i in range(n):
             arg[i] = y[i] + _A41 * k1[i] + _A42 * k2[i] + _A43 * k3[i]
-        _rhs(g, p, arg, k4)
+        rhs(g, p, arg, k4)
         for i in range(n):
             k4[i] += (_C41 * k1[i] + _C42 * k2[i] + _C43 * k3[i]) * ih
         _solve(jac, diag, s, piv, k4)
         for i in range(n):
             arg[i] = y[i] + _A51 * k1[i] + _A52 * k2[i] + _A53 * k3[i] + _A54 * k4[i]
-        _rhs(g, p, arg, k5)
+        rhs(g, p, arg, k5)
         for i in range(n):
             k5[i] += (_C51 * k1[i] + _C52 * k2[i] + _C53 * k3[i] + _C54 * k4[i]) * ih
         _solve(jac, diag, s, piv, k5)
         # Stiffly accurate: stage 6 starts from the embedded solution arg + k5.
         for i in range(n):
             arg[i] += k5[i]
-        _rhs(g, p, arg, k6)
+        rhs(g, p, arg, k6)
         for i in range(n):
             k6[i] += (_C61 * k1[i] + _C62 * k2[i] + _C63 * k3[i] + _C64 * k4[i] + _C65 * k5[i]) * ih
         _solve(jac, diag, s, piv, k6)

@@ -24,41 +24,15 @@ from koopcli.systems.base import (
     System,
 )
 from koopcli.systems.peg import task as peg_task
-from koopcli.systems.peg.contact import _clearance
+from koopcli.systems.peg.contact import gap_lower_bound
 from koopcli.systems.peg.geometry import (
     ContactModel,
     PegGeometry,
     PegPhysics,
-    chamfer_outline,
 )
 from koopcli.systems.peg.integrate import integrate_fast, integrate_reference
-from koopcli.systems.peg.metrics import (
-    contact_labels,
-    first_two_point_depth,
-    is_inserted,
-    mechanical_energy,
-    penetration_depth,
-    signed_distance,
-    state_derivative,
-    two_point_contact,
-)
+from koopcli.systems.peg.metrics import contact_labels, first_two_point_depth, is_inserted
 from koopcli.systems.peg.outcomes import contact_phases
-
-__all__ = [
-    "Peg",
-    "PegConfig",
-    "PegGeometry",
-    "PegPhysics",
-    "chamfer_outline",
-    "contact_labels",
-    "first_two_point_depth",
-    "is_inserted",
-    "mechanical_energy",
-    "penetration_depth",
-    "signed_distance",
-    "state_derivative",
-    "two_point_contact",
-]
 
 # The output interval must sample the contact oscillation at least this often.
 _SAMPLES_PER_CONTACT_PERIOD = 8
@@ -308,7 +282,7 @@ class Peg(System):
         x0[:, 4] = rng.uniform(*cfg.ydot_range, size=n)
         x0[:, 5] = rng.uniform(*cfg.thetadot_range, size=n)
         g = geo.as_array()
-        touching = [i for i in range(n) if _clearance(g, x0[i]) <= 0.0]
+        touching = [i for i in range(n) if gap_lower_bound(g, x0[i]) <= 0.0]
         if touching:
             raise ValueError(
                 f"{len(touching)} sampled drops start in contact (first: {x0[touching[0]]}); "

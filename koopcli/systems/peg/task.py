@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from koopcli.systems.peg.contact import _inserted_batch
+from koopcli.systems.peg.contact import inserted_batch
 from koopcli.systems.peg.geometry import PegGeometry
 from koopcli.systems.peg.metrics import two_point_contact
 
@@ -89,7 +89,7 @@ def classify(
     depth_first = np.where(first >= 0, depth[rows, np.maximum(first, 0)], np.nan)
     end_state = np.ascontiguousarray(safe[rows, task_end])
     in_hole = np.empty(n_traj, dtype=np.bool_)
-    _inserted_batch(geometry.as_array(), end_state, in_hole)
+    inserted_batch(geometry.as_array(), end_state, in_hole)
     in_hole &= finite[rows, task_end]
     outcome = np.where(in_hole, 0, 2)
     for i in np.flatnonzero(first >= 0):

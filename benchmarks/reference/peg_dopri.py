@@ -1,8 +1,13 @@
-"""Dormand-Prince 5(4) for one peg drop (kept for comparison with the Rosenbrock path).
+"""Dormand-Prince 5(4) for peg drops: an explicit reference for the Rosenbrock fast path.
 
-Explicit, so during impacts and sustained wedging its step is bounded by the friction
-regularisation's stiffness (``mu N / (v_eps m_eff)`` up to ~1e6/s); see
-``benchmarks/bench_peg.py`` for how it compares with :mod:`rodas`.
+Not part of koopcli: ``benchmarks/bench_peg.py`` times it against
+:mod:`koopcli.systems.peg.rodas` and ``tests/test_peg_dynamics.py`` checks that the two
+agree. Explicit, so during impacts and sustained wedging its step is bounded by the
+friction regularisation's stiffness (``mu N / (v_eps m_eff)`` up to ~1e6/s).
+
+Compiled with ``cache=True`` (cache in ``benchmarks/reference/__pycache__``); numba's
+cache does not see edits to the peg kernels it calls: after changing them delete
+``__pycache__/*.nb[ic]`` here too.
 """
 
 from __future__ import annotations
@@ -10,10 +15,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-from koopcli.systems.peg.contact import _rhs
-from koopcli.systems.peg.flight import _ballistic, _free_for
+from koopcli.systems.peg.contact import rhs
+from koopcli.systems.peg.flight import ballistic, free_for
+from koopcli.systems.peg.integrate import STATUS_MESSAGES, IntegrationError
 
 # Tableau: Hairer, Norsett & Wanner, Solving ODEs I, Table II.5.2.
 _A21 = 1.0 / 5.0
@@ -36,7 +42,7 @@ _H_MIN = 1e-13
 
 
 @njit(cache=True)
-def _dopri_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
+def dopri_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
     """Integrate one drop from ``x0`` (6,) onto the grid ``t`` (n,) into ``out`` (n, 6).
 
     ``rtol`` is scalar, ``atol`` per state component (6,).
@@ -69,8 +75,8 @@ def _dopri_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
     for m in range(1, t.shape[0]):
         t_end = t[m]
         dt_out = t_end - tcur
-        if _free_for(g, p, y, dt_out):
-            _ballistic(p, y, dt_out, ynew)
+        if free_for(g, p, y, dt_out):
+            ballistic(p, y, dt_out, ynew)
             y[:] = ynew
             tcur = t_end
             out[m] = y
@@ -78,7 +84,7 @@ def _dopri_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
             n_free += 1
             continue
         if not have_k1:
-            _rhs(g, p, y, k1)
+            rhs(g, p, y, k1)
             n_rhs += 1
             have_k1 = True
         rejected = False
@@ -93,26 +99,26 @@ def _dopri_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
                 last = True
             for i in range(n):
                 ytmp[i] = y[i] + hs * _A21 * k1[i]
-            _rhs(g, p, ytmp, k2)
+            rhs(g, p, ytmp, k2)
             for i in range(n):
                 ytmp[i] = y[i] + hs * (_A31 * k1[i] + _A32 * k2[i])
-            _rhs(g, p, ytmp, k3)
+            rhs(g, p, ytmp, k3)
             for i in range(n):
                 ytmp[i] = y[i] + hs * (_A41 * k1[i] + _A42 * k2[i] + _A43 * k3[i])
-            _rhs(g, p, ytmp, k4)
+            rhs(g, p, ytmp, k4)
             for i in range(n):
                 ytmp[i] = y[i] + hs * (_A51 * k1[i] + _A52 * k2[i] + _A53 * k3[i] + _A54 * k4[i])
-            _rhs(g, p, ytmp, k5)
+            rhs(g, p, ytmp, k5)
             for i in range(n):
                 ytmp[i] = y[i] + hs * (
                     _A61 * k1[i] + _A62 * k2[i] + _A63 * k3[i] + _A64 * k4[i] + _A65 * k5[i]
                 )
-            _rhs(g, p, ytmp, k6)
+            rhs(g, p, ytmp, k6)
             for i in range(n):
                 ynew[i] = y[i] + hs * (
                     _B1 * k1[i] + _B3 * k3[i] + _B4 * k4[i] + _B5 * k5[i] + _B6 * k6[i]
                 )
-            _rhs(g, p, ynew, k7)
+            rhs(g, p, ynew, k7)
             n_rhs += 6
             err = 0.0
             for i in range(n):
@@ -163,3 +169,43 @@ def _dopri_one(g, p, x0, t, rtol, atol, max_steps, out, stats):
             break
     stats[0], stats[1], stats[2], stats[3] = n_rhs, n_acc, n_rej, n_free
     return status
+
+
+@njit(cache=True, parallel=True)
+def _dopri_batch(g, p, x0, t, rtol, atol, max_steps, out, stats, status):
+    for i in prange(x0.shape[0]):
+        status[i] = dopri_one(g, p, x0[i], t, rtol, atol, max_steps, out[i], stats[i])
+
+
+def integrate_dopri(
+    g: np.ndarray,
+    p: np.ndarray,
+    x0: np.ndarray,
+    t: np.ndarray,
+    rtol: float,
+    atol: float | np.ndarray,
+    max_steps: int = 2_000_000,
+    stats: np.ndarray | None = None,
+) -> np.ndarray:
+    """Integrate drops ``x0`` (n_traj, 6) onto ``t`` (n_steps,) in parallel.
+
+    Arguments and result as for :func:`koopcli.systems.peg.integrate.integrate_fast`
+    (without its progress callback); returns (n_traj, n_steps, 6).
+    """
+    atol = np.ascontiguousarray(np.broadcast_to(np.asarray(atol, dtype=np.float64), (6,)))
+    x0 = np.ascontiguousarray(x0, dtype=np.float64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    out = np.empty((x0.shape[0], t.shape[0], 6))
+    st = np.zeros((x0.shape[0], 4), dtype=np.int64)
+    status = np.zeros(x0.shape[0], dtype=np.int64)
+    _dopri_batch(g, p, x0, t, rtol, atol, max_steps, out, st, status)
+    bad = np.flatnonzero(status)
+    if bad.size:
+        i = int(bad[0])
+        raise IntegrationError(
+            f"peg drop {i} (x0={x0[i].tolist()}) failed in Dormand-Prince: "
+            f"{STATUS_MESSAGES[int(status[i])]}"
+        )
+    if stats is not None:
+        stats[...] = st
+    return out

@@ -1,0 +1,241 @@
+"""The shape of ``data/<entry>/metrics.json`` as ``koop evaluate`` writes it.
+
+The report and ``koop sweep-report`` read metrics through :func:`load_metrics`, never by
+string keys into a raw dict, so a field renamed or added in ``stages/evaluate.py`` fails
+here, once, with the field's path, instead of as a ``KeyError`` deep in a figure. Every
+model is ``extra="forbid"``: drift is an error, not a silently ignored key. JSON has no
+NaN, so every statistic that can be undefined (a model whose every drop diverged) is
+``float | None``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+
+from koopcli.errors import ArtefactError
+from koopcli.params import EvaluateConfig
+
+TO_END = "to_end"
+"""Horizon key of the error up to each drop's ``eval_end`` (as in ``stages.evaluate``)."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Interval(_Strict):
+    """Mean over drops (of seed-averaged values) with its t interval and the seed spread."""
+
+    mean: float | None
+    ci_low: float | None
+    ci_high: float | None
+    seed_low: float | None
+    seed_high: float | None
+    seed_std: float | None
+    n_drops: int
+    n_diverged: int
+
+
+class Phase(_Strict):
+    """Full-state normalised RMSE over the samples of one phase (e.g. free flight)."""
+
+    nrmse: float | None
+    n_samples: int
+
+
+class TaskOutcomes(_Strict):
+    """Outcomes read off predicted vs true states (the peg: inserted, wedged, ...)."""
+
+    classes: list[str]
+    true: list[str]
+    predicted: list[str]
+    confusion: list[list[int]]
+    accuracy: float
+    base_rate: float
+    majority_class: str
+    true_depth: list[float | None]
+    predicted_depth: list[float | None]
+    depth_mae_mm: float | None
+    n_depth_pairs: int
+    n_diverged: int
+
+
+class NoOutcomes(_Strict):
+    """A system without task outcomes (the block) writes ``{}``."""
+
+
+class ModelMetrics(_Strict):
+    """One model's block under ``models.<name>``."""
+
+    role: Literal["koopman", "yardstick"]
+    description: str
+    n_members: int
+    n_lift: int | None
+    """Lifted dimension (``None`` for a model without a lift, e.g. ``knn``)."""
+    parameter_count: int | None
+    spectral_radius_members: list[float | None] | None
+    model_fingerprint: str
+    pose_nrmse: dict[str, Interval]
+    nrmse: dict[str, Interval]
+    pose_rmse: dict[str, Interval]
+    pose_units: dict[str, str]
+    phases: dict[str, Phase]
+    outcomes: TaskOutcomes | NoOutcomes
+    # only for models with a spectrum (not knn)
+    spectral_radius: float | None = None
+    n_eig_outside_unit_circle: int | None = None
+
+    def headline(self, metric: str = "pose_nrmse", horizon: str = TO_END) -> Interval:
+        """The interval of ``metric`` (``pose_nrmse`` or ``nrmse``) at ``horizon``."""
+        table: dict[str, Interval] = getattr(self, metric)
+        return table[horizon]
+
+
+class Comparison(_Strict):
+    """The paired difference of two models on the same drops (``stats.PairedDifference``)."""
+
+    model_a: str
+    model_b: str
+    mean: float | None
+    t_low: float | None
+    t_high: float | None
+    boot_low: float | None
+    boot_high: float | None
+    n_drops: int
+    seed_diffs: list[float | None]
+    separated: bool
+    verdict: str
+    confidence: float
+
+
+class EvalEndSteps(_Strict):
+    min: int
+    median: float
+    max: int
+
+
+class Metrics(_Strict):
+    """The whole of ``metrics.json``."""
+
+    entry: str
+    system: str
+    n_val: int
+    n_steps: int
+    dt_model: float
+    confidence: float
+    horizons: list[str]
+    pose_states: list[str]
+    normalisation_std: list[float]
+    eval_end_steps: EvalEndSteps
+    left_domain: int
+    params_evaluate: EvaluateConfig
+    models: dict[str, ModelMetrics]
+    comparisons: dict[str, list[Comparison]]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Metrics:
+        keys = set(self.horizons)
+        if set(self.comparisons) != keys:
+            raise ValueError(f"comparisons has horizons {sorted(self.comparisons)}, "
+                             f"not the {sorted(keys)} of `horizons`")
+        for name, model in self.models.items():
+            for table in ("pose_nrmse", "nrmse"):
+                if set(getattr(model, table)) != keys:
+                    raise ValueError(f"models.{name}.{table} has horizons "
+                                     f"{sorted(getattr(model, table))}, not {sorted(keys)}")
+            if set(model.pose_rmse) != set(self.pose_states):
+                raise ValueError(f"models.{name}.pose_rmse has states {sorted(model.pose_rmse)}"
+                                 f", not the pose_states {self.pose_states}")
+        return self
+
+
+def _first_error(exc: ValidationError) -> str:
+    err = exc.errors()[0]
+    where = ".".join(str(p) for p in err["loc"]) or "(top level)"
+    more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+    return f"{where}: {err['msg']}{more}"
+
+
+def parse_metrics(data: Any, source: str = "metrics.json") -> Metrics:
+    """Validate a parsed metrics.json; a mismatch is an :class:`ArtefactError` naming the
+    first bad field."""
+    try:
+        return Metrics.model_validate(data)
+    except ValidationError as exc:
+        raise ArtefactError(
+            f"{source}: does not match the metrics schema ({_first_error(exc)}); rerun "
+            "`koop evaluate` with this koopcli"
+        ) from None
+
+
+def load_metrics(path: Path) -> Metrics:
+    """Read and validate ``data/<entry>/metrics.json``."""
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ArtefactError(f"{path}: missing; run `koop evaluate`") from None
+    except (OSError, ValueError) as exc:
+        raise ArtefactError(f"{path}: unreadable ({exc}); rerun `koop evaluate`") from None
+    return parse_metrics(data, str(path))
+
+
+# --- the scalar view `dvc exp show` / `dvc metrics show` carry --------------------------
+# DVC keeps a metrics file's numbers and strings and drops lists and nulls (`horizons`,
+# `outcomes: {}`, a knn's `n_lift: null`), so an experiment's metrics as `dvc exp show
+# --json` reports them are read through these lenient models, not :class:`Metrics`.
+
+
+class _View(BaseModel):
+    model_config = ConfigDict(extra="ignore", frozen=True)
+
+
+class IntervalView(_Strict):
+    """:class:`Interval` with the nulls DVC dropped back as ``None``."""
+
+    mean: float | None = None
+    ci_low: float | None = None
+    ci_high: float | None = None
+    seed_low: float | None = None
+    seed_high: float | None = None
+    seed_std: float | None = None
+    n_drops: int
+    n_diverged: int
+
+
+class ModelHeadlineView(_View):
+    role: Literal["koopman", "yardstick"]
+    n_members: int
+    n_lift: int | None = None
+    pose_nrmse: dict[str, IntervalView]
+    nrmse: dict[str, IntervalView]
+
+    def headline(self, metric: str = "pose_nrmse", horizon: str = TO_END) -> IntervalView:
+        table: dict[str, IntervalView] = getattr(self, metric)
+        return table[horizon]
+
+
+class MetricsHeadlineView(_View):
+    """What of metrics.json a sweep reads: entry, confidence and each model's headline."""
+
+    entry: str
+    confidence: float
+    models: dict[str, ModelHeadlineView]
+
+    @property
+    def horizons(self) -> list[str]:
+        return sorted({k for m in self.models.values() for k in m.pose_nrmse})
+
+
+def parse_headline_view(data: Any, source: str = "metrics.json") -> MetricsHeadlineView:
+    """Validate the scalar view of a metrics.json (``dvc exp show``'s ``metrics`` data)."""
+    try:
+        return MetricsHeadlineView.model_validate(data)
+    except ValidationError as exc:
+        raise ArtefactError(
+            f"{source}: does not match the metrics schema ({_first_error(exc)}); rerun "
+            "`koop evaluate` with this koopcli"
+        ) from None

@@ -1,0 +1,169 @@
+"""Training of the deep Koopman models (torch): the fit that ``Dkn`` / ``Combined`` call.
+
+Imported lazily by ``Dkn.fit`` / ``Combined.fit`` only, so loading or evaluating a
+fitted model never imports torch. One module per job: the net (:mod:`deep_net`), the
+eq. (4) loss (:mod:`deep_loss`), the window sampler (:mod:`deep_windows`), the epoch
+loop (:mod:`deep_trainer`), checkpoints (:mod:`deep_checkpoint`) and the export to
+numpy (:mod:`deep_export`); this module splits the data, runs them and reports.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+
+from koopcli.errors import ParamsError
+from koopcli.models.base import FitContext, FitResult, TrainingSet
+from koopcli.models.deep_checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
+from koopcli.models.deep_config import DeepKoopmanConfig
+from koopcli.models.deep_export import export_model
+from koopcli.models.deep_loss import LossWeights
+from koopcli.models.deep_net import DeepKoopmanNet
+from koopcli.models.deep_trainer import Trainer
+from koopcli.observables.rbf import StateScaling
+
+_PROGRESS_KEYS = (
+    "train_loss",
+    "val_loss",
+    "loss_y",
+    "loss_g",
+    "loss_rbf",
+    "val_rollout_nrmse",
+    "spectral_radius",
+)
+
+
+@contextlib.contextmanager
+def _torch_settings(device: str) -> Iterator[None]:
+    """Use every CPU core and deterministic kernels for the fit, then restore."""
+    threads = torch.get_num_threads()
+    det = torch.are_deterministic_algorithms_enabled()
+    det_warn = torch.is_deterministic_algorithms_warn_only_enabled()
+    try:
+        if device == "cpu":
+            torch.set_num_threads(max(1, len(os.sched_getaffinity(0))))
+        torch.use_deterministic_algorithms(True, warn_only=True)
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(det, warn_only=det_warn)
+
+
+def _split(n_traj: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Train / validation trajectory indices (a seeded permutation)."""
+    n_val = int(round(val_fraction * n_traj))
+    if val_fraction > 0:
+        n_val = min(max(n_val, 1), n_traj - 1)
+    perm = np.random.default_rng(seed).permutation(n_traj)
+    return np.sort(perm[n_val:]), np.sort(perm[:n_val])
+
+
+def fit_deep_koopman(
+    data: TrainingSet,
+    context: FitContext,
+    config: DeepKoopmanConfig,
+    family: str,
+    uses_rbf: bool,
+    gamma_rbf: float = 0.0,
+) -> FitResult:
+    """Train the encoder and ``K`` on eq. (4) and export a float64 :class:`LinearKoopman`.
+
+    ``data`` holds trajectories already strided (one model step per sample) and their task
+    windows; training windows lie inside them. The RBF block (``context.rbf``) is used when
+    ``uses_rbf``. With ``context.workdir`` set, every epoch is checkpointed there and a
+    rerun with the same ``context.fingerprint`` resumes from the last finished epoch.
+    """
+    cfg = config
+    x_all = np.asarray(data.x, dtype=np.float64)
+    if x_all.ndim != 3:
+        raise ValueError(f"trajectories must be (n_traj, n_steps, n_state), got {x_all.shape}")
+    n_traj, n_steps, n_state = x_all.shape
+    where = context.params_path or f"train.<system>.{family}"
+    if int(data.length.max()) < cfg.k + 1:
+        raise ParamsError(
+            f"the task windows hold at most {int(data.length.max())} model steps, fewer than "
+            f"k+1={cfg.k + 1}; lower {where}.k or the stride"
+        )
+    rbf = context.rbf if uses_rbf else None
+    if uses_rbf and rbf is None:
+        raise ValueError(f"the {family} model needs its RBF set from cluster-rbf")
+    if cfg.val_fraction > 0 and n_traj < 2:
+        raise ParamsError(
+            f"val_fraction={cfg.val_fraction} needs at least 2 training trajectories; "
+            f"got {n_traj} (set {where}.val_fraction=0)"
+        )
+    train_idx, val_idx = _split(n_traj, cfg.val_fraction, context.seed)
+    part = lambda idx: TrainingSet(x_all[idx], data.length[idx])  # noqa: E731
+    train, val = part(train_idx), part(val_idx)
+    scaling = StateScaling.fit(train.samples())
+    dtype = torch.float32 if cfg.precision == "float32" else torch.float64
+    structure = {
+        "family": family,
+        "n_traj": n_traj,
+        "n_steps": n_steps,
+        "n_state": n_state,
+        "n_observables": cfg.n_observables,
+        "hidden_widths": list(cfg.hidden_widths),
+        "n_rbf": rbf.n_rbf if rbf is not None else 0,
+    }
+    ckpt = checkpoint_path(context.workdir, family) if context.workdir is not None else None
+
+    with _torch_settings(context.device):
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(context.seed)
+            net = DeepKoopmanNet(
+                n_state, cfg.n_observables, cfg.hidden_widths, cfg.activation, scaling, rbf
+            )
+        net = net.to(device=torch.device(context.device), dtype=dtype)
+        weights = LossWeights(cfg.gamma_y, cfg.gamma_g, gamma_rbf, cfg.gamma_d)
+        trainer = Trainer(cfg, net, weights, family, context.seed, train, val, rbf, where)
+        payload = load_checkpoint(ckpt, context.fingerprint, structure) if ckpt else None
+        if payload is not None:
+            trainer.restore(payload)
+        resumed_from = trainer.state.epoch_done
+        while not trainer.state.finished:
+            row = trainer.run_epoch(trainer.state.epoch_done + 1)
+            if ckpt is not None:
+                save_checkpoint(ckpt, trainer.payload(context.fingerprint, structure))
+            if context.progress is not None:
+                context.progress(
+                    int(row["epoch"]), cfg.max_epochs, {k: row[k] for k in _PROGRESS_KEYS}
+                )
+        state = trainer.state
+        if state.best_state is not None:
+            net.load_state_dict(state.best_state)
+        model, export_info = export_model(net, train, scaling, rbf, cfg)
+    if len(val_idx):
+        # the exported float64 model's rollout on the held-out trajectories' windows
+        pred = model.rollout(val.x[:, 0], n_steps - 1)
+        mask = val.sample_mask()[..., None]
+        with np.errstate(over="ignore", invalid="ignore"):
+            sq = np.where(mask, ((pred - val.x) / scaling.std) ** 2, 0.0)
+            err = np.sqrt(sq.sum() / (mask.sum() * n_state))
+        export_info["val_rollout_nrmse"] = float(err) if np.isfinite(err) else math.inf
+
+    info = {
+        "spectral_radius": export_info.pop("spectral_radius"),
+        "best_epoch": state.best_epoch,
+        "best_val_loss": state.best_val,
+        "epochs_run": state.epoch_done,
+        "stopped_early": state.epoch_done < cfg.max_epochs,
+        "resumed_from_epoch": resumed_from,
+        "device": context.device,
+        "n_lift": model.n_lift,
+        "n_train_trajectories": int(len(train_idx)),
+        "n_val_trajectories": int(len(val_idx)),
+        "refit": cfg.refit,
+        **export_info,
+    }
+    timing = {
+        "train_seconds": state.train_seconds,
+        "windows_per_second": state.windows / state.train_seconds if state.train_seconds else 0.0,
+        "torch_threads": torch.get_num_threads(),
+    }
+    return FitResult(model=model, history=state.history, info=info, timing=timing)

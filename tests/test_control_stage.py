@@ -1,0 +1,175 @@
+"""The `koop control` stage on a tiny block study, through the CLI: artefacts, repeatable
+bytes, refusals (stale RBF set, bad params) and the report section."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import koop, tiny_params_dict, write_params
+
+TINY_CONTROL = {
+    "n_train": 6,
+    "n_val": 2,
+    "train_duration": 1.0,
+    "horizon": 10,
+    "pid_kp": [20, 50],
+    "pid_ki": [0, 10],
+    "pid_kd": [3],
+    "pid_n_tasks": 2,
+    "nmpc_maxiter": 8,
+    "n_tasks": 4,
+    "n_inside": 2,
+    "run_duration": 0.3,
+}
+
+
+def _raw() -> dict:
+    raw = tiny_params_dict()
+    raw["rbf_models"] = ["rbf"]
+    del raw["cluster_rbf"]["block"]["rbf_uniform"]
+    del raw["train"]["block"]["rbf_uniform"]
+    raw["control"] = {"block": dict(TINY_CONTROL)}
+    return raw
+
+
+def _digests(folder: Path, metrics: Path) -> dict[str, str]:
+    files = sorted(p for p in folder.rglob("*") if p.is_file()) + [metrics]
+    return {str(p.relative_to(folder.parent)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in files}
+
+
+@pytest.fixture(scope="module")
+def control_study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("control")
+    params = write_params(root / "params.yaml", _raw())
+    data = root / "data"
+    common = ["--system", "block", "--params", params, "--data-dir", data]
+    for step in (["simulate", *common], ["cluster-rbf", *common, "--model", "rbf"],
+                 ["control", *common]):
+        result = koop(*step)
+        assert result.exit_code == 0, (step, result.output)
+    return params, data
+
+
+def test_artefacts_and_metrics(control_study: tuple[Path, Path]) -> None:
+    _, data = control_study
+    from koopcli.io.store import open_group
+
+    for name in ("koopman_mpc", "pid", "nmpc"):
+        art = open_group(data / "block" / "control" / f"{name}.zarr", "control", "koop control")
+        assert art.array("states").shape == (4, 31, 2)
+        assert art.array("inputs").shape == (4, 30)
+        assert art.array("targets").shape == (4,)
+        assert art.array("starts").shape == (4, 2)
+    m = json.loads((data / "block" / "control_metrics.json").read_text())
+    assert set(m["controllers"]) == {"koopman_mpc", "pid", "nmpc"}
+    for block in m["controllers"].values():
+        for subset in ("all", "inside", "outside"):
+            s = block["subsets"][subset]
+            assert {"rms_error", "final_error", "settle_time_median", "violations",
+                    "success"} <= set(s)
+            assert 0 <= s["success"]["low"] <= s["success"]["rate"] <= s["success"]["high"] <= 1
+        assert block["subsets"]["all"]["violations"] == 0
+    assert m["model"]["open_loop"]["rms_x_to_horizon_m"] > 0
+    assert "median_s" not in json.dumps(m)  # no wall times in a DVC output
+    timing = json.loads((data / "block" / "timing" / "control.json").read_text())
+    assert timing["solve_times"]["koopman_mpc"]["median_s"] > 0
+    assert sum(timing["solve_times"]["nmpc"]["hist_counts"]) == 4 * 30
+
+
+def test_rerun_is_byte_identical(control_study: tuple[Path, Path], tmp_path: Path) -> None:
+    params, data = control_study
+    before = _digests(data / "block" / "control", data / "block" / "control_metrics.json")
+    out, metrics = tmp_path / "control", tmp_path / "control_metrics.json"
+    result = koop("control", "--params", params, "--data-dir", data, "--out-dir", out,
+                  "--metrics", metrics)
+    assert result.exit_code == 0, result.output
+    assert _digests(out, metrics) == before
+
+
+def test_stale_rbf_set_refused(control_study: tuple[Path, Path], tmp_path: Path) -> None:
+    params, data = control_study
+    raw = yaml.safe_load(params.read_text())
+    raw["cluster_rbf"]["block"]["rbf"]["eps"] = 0.9
+    other = write_params(tmp_path / "params.yaml", raw)
+    result = koop("control", "--params", other, "--data-dir", data, "--out-dir",
+                  tmp_path / "c", "--metrics", tmp_path / "m.json")
+    assert result.exit_code == 2, result.output
+    assert "stale" in result.stderr and "koop cluster-rbf --system block --model rbf" in (
+        result.stderr)
+    assert not (tmp_path / "m.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [({"horizon": 0}, "control.block.horizon"),
+     ({"horizn": 20}, "control.block.horizn"),
+     ({"n_inside": 4}, "control.block"),
+     ({"rbf_model": "poly"}, "control.block.rbf_model")],
+)
+def test_bad_control_params(control_study: tuple[Path, Path], tmp_path: Path, change: dict,
+                            field: str) -> None:
+    params, data = control_study
+    raw = yaml.safe_load(params.read_text())
+    raw["control"]["block"].update(change)
+    bad = write_params(tmp_path / "params.yaml", raw)
+    result = koop("control", "--params", bad, "--data-dir", data, "--out-dir", tmp_path / "c",
+                  "--metrics", tmp_path / "m.json")
+    assert result.exit_code == 2, result.output
+    assert "Traceback" not in result.output
+    assert field in result.stderr
+
+
+def test_no_control_block_is_a_params_error(control_study: tuple[Path, Path],
+                                            tmp_path: Path) -> None:
+    params, data = control_study
+    raw = yaml.safe_load(params.read_text())
+    del raw["control"]
+    result = koop("control", "--params", write_params(tmp_path / "p.yaml", raw),
+                  "--data-dir", data)
+    assert result.exit_code == 2
+    assert "control.block: missing" in result.stderr
+
+
+def test_report_shows_the_section(control_study: tuple[Path, Path], tmp_path: Path) -> None:
+    params, data = control_study
+    result = koop("report", "--params", params, "--data-dir", data, "--out-dir", tmp_path)
+    assert result.exit_code == 0, result.output
+    md = (tmp_path / "report.md").read_text()
+    assert "Control through contact" in md
+    assert "Koopman MPC (EDMDc, OSQP)" in md and "NMPC (true model, L-BFGS-B)" in md
+    assert "Wilson" in md
+    html = (tmp_path / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 2
+    # without the timing file the section says so instead of inventing numbers
+    copy = tmp_path / "data"
+    shutil.copytree(data, copy)
+    (copy / "block" / "timing" / "control.json").unlink()
+    result = koop("report", "--params", params, "--data-dir", copy, "--out-dir", tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    assert "Solve times not recorded on this machine" in (tmp_path / "r" / "report.md").read_text()
+
+
+def test_wilson_interval_and_task_draws() -> None:
+    import numpy as np
+
+    from koopcli.control.config import ControlConfig
+    from koopcli.stages.control import draw_tasks, wilson_interval
+
+    low, high = wilson_interval(8, 8, 0.95)
+    assert high == 1.0 and low == pytest.approx(0.6756, abs=1e-4)  # z^2/(n+z^2)
+    low, high = wilson_interval(5, 10, 0.95)
+    assert low == pytest.approx(0.2366, abs=1e-4) and high == pytest.approx(0.7634, abs=1e-4)
+    cfg = ControlConfig()
+    starts, targets, inside = draw_tasks(cfg, 0.5, 8, 4, np.random.default_rng(1))
+    assert inside.tolist() == [True] * 4 + [False] * 4
+    assert np.all(np.abs(targets[:4]) <= 0.9 * 0.5)
+    assert np.all((np.abs(targets[4:]) >= 1.2 * 0.5) & (np.abs(targets[4:]) <= 1.85 * 0.5))
+    assert sorted(np.sign(targets[4:]).tolist()) == [-1, -1, 1, 1]
+    assert np.all((starts[:, 0] >= -1.5) & (starts[:, 0] <= 1.5))

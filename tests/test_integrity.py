@@ -1,0 +1,352 @@
+"""Nothing silent: every damaged, stale or unwritable artefact is one ``error:`` line, exit 2,
+and the artefacts that were there before are left as they were.
+
+Each test is one row of the fault table of the integrity issue, run through the real CLI on
+a copy of the tiny block study.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from koopcli.io import store
+
+from .conftest import Study, koop, tiny_params_dict, write_params
+from .test_cli import common, copy_study, one_error_line
+
+
+def chunk_files(array_dir: Path) -> list[Path]:
+    """The chunk files of one zarr v3 array, in a stable order."""
+    return sorted(p for p in (array_dir / "c").rglob("*") if p.is_file())
+
+
+def file_digest(path: Path) -> str:
+    """One hash over every file under ``path`` (a zarr group) or of ``path`` itself."""
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(str(f.relative_to(path.parent)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def hidden_leftovers(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.startswith("."))
+
+
+def poison(array_dir: Path, value: float) -> None:
+    """Write ``value`` into the first element of a stored array and refresh its digest, as a
+    buggy writer would: the digest then matches and only the finiteness check is left."""
+    array = zarr.open_array(store=str(array_dir), mode="r+")
+    data = np.asarray(array[...])
+    data.flat[0] = value
+    array[...] = data
+    digest, finite = store._scan(array)
+    array.attrs.update({"digest": digest, "finite": True})
+
+
+@pytest.fixture
+def study(tiny_study: Study, tmp_path: Path) -> Study:
+    return copy_study(tiny_study, tmp_path)
+
+
+# --- integrity on read ---------------------------------------------------------------
+
+
+def test_flipped_byte_in_a_trajectory_chunk(study: Study) -> None:
+    chunk = chunk_files(study.data / "block" / "trajectories.zarr" / "train" / "x")[0]
+    raw = bytearray(chunk.read_bytes())
+    raw[len(raw) // 2] ^= 0x10
+    chunk.write_bytes(bytes(raw))
+    rbf = study.data / "block" / "rbf" / "rbf.zarr"
+    before = file_digest(rbf)
+    one_error_line(
+        koop("cluster-rbf", "--model", "rbf", *common(study)),
+        "trajectories.zarr: array 'train/x' has a corrupt chunk",
+        "rerun `koop simulate --system block`",
+    )
+    assert file_digest(rbf) == before
+
+
+def test_missing_trajectory_chunk(study: Study) -> None:
+    chunk_files(study.data / "block" / "trajectories.zarr" / "train" / "x")[0].unlink()
+    one_error_line(
+        koop("cluster-rbf", "--model", "rbf", *common(study)),
+        "array 'train/x' is missing 1 of 1 chunks",
+        "rerun `koop simulate --system block`",
+    )
+
+
+def test_missing_chunk_of_a_model(study: Study) -> None:
+    chunk_files(study.data / "block" / "models" / "rbf.zarr" / "member0" / "K")[0].unlink()
+    metrics = study.data / "block" / "metrics.json"
+    before = metrics.read_bytes()
+    one_error_line(
+        koop("evaluate", *common(study)),
+        "rbf.zarr: array 'member0/K' is missing",
+        "rerun `koop train --system block --model rbf`",
+    )
+    assert metrics.read_bytes() == before
+
+
+def test_changed_values_do_not_match_the_digest(study: Study) -> None:
+    array = zarr.open_array(
+        store=str(study.data / "block" / "models" / "dmd.zarr" / "member0" / "K"), mode="r+"
+    )
+    array[0, 0] = float(array[0, 0]) + 1e-9
+    one_error_line(koop("evaluate", *common(study)), "'member0/K' differs from its digest")
+
+
+def test_nan_in_K_is_refused_at_load(study: Study) -> None:
+    poison(study.data / "block" / "models" / "dmd.zarr" / "member0" / "K", np.nan)
+    one_error_line(
+        koop("evaluate", *common(study)),
+        "dmd.zarr: array 'member0/K' holds non-finite values",
+        "rerun `koop train --system block --model dmd`",
+    )
+
+
+def test_nan_in_training_trajectories_names_the_array(study: Study) -> None:
+    poison(study.data / "block" / "trajectories.zarr" / "train" / "x", np.nan)
+    for stage in (["cluster-rbf", "--model", "rbf"], ["train", "--model", "rbf"]):
+        one_error_line(
+            koop(*stage, *common(study)),
+            "trajectories.zarr: array 'train/x' holds non-finite values",
+        )
+
+
+def test_nan_in_rbf_centres_names_the_array(study: Study) -> None:
+    rbf = study.data / "block" / "rbf" / "rbf.zarr"
+    centres = [p.parent for p in rbf.rglob("zarr.json") if p.parent.name == "centers"]
+    assert centres, "the RBF artefact stores its centres as 'centers'"
+    poison(centres[0], np.inf)
+    one_error_line(koop("train", "--model", "rbf", *common(study)), "holds non-finite values")
+
+
+def test_writer_refuses_non_finite_values(tmp_path: Path) -> None:
+    path = tmp_path / "m.zarr"
+    store.write_group(path, "model", {"K": np.eye(2)}, {})
+    with pytest.raises(store.ArtefactError, match="array 'K' holds non-finite values"):
+        store.write_group(path, "model", {"K": np.full((2, 2), np.nan)}, {})
+    assert np.array_equal(store.open_group(path, "model", "x").array("K"), np.eye(2))
+    store.write_group(tmp_path / "e.zarr", "eval", {"x": np.array([np.inf])}, {}, finite=False)
+
+
+def test_too_big_for_memory_is_refused_before_loading(study: Study, monkeypatch) -> None:
+    monkeypatch.setattr(store, "available_memory", lambda: 4000)
+    one_error_line(
+        koop("cluster-rbf", "--model", "rbf", *common(study)),
+        "array 'train/x' needs 15.8 KiB of memory, more than 80% of the 3.9 KiB free",
+    )
+
+
+# --- staleness by own params ---------------------------------------------------------
+
+
+def test_rbf_set_of_other_params_is_stale(study: Study) -> None:
+    raw = tiny_params_dict()
+    raw["cluster_rbf"]["block"]["rbf"]["eps"] = 0.7
+    write_params(study.params, raw)
+    one_error_line(
+        koop("train", "--model", "rbf", *common(study)),
+        "rbf.zarr: stale, it was fitted with other cluster_rbf.block.rbf params",
+        "rerun `koop cluster-rbf --system block --model rbf`",
+    )
+
+
+def test_trajectories_of_other_params_are_stale(study: Study) -> None:
+    raw = tiny_params_dict()
+    raw["simulate"]["block"]["n_val"] = 5
+    write_params(study.params, raw)
+    for stage in (["cluster-rbf", "--model", "rbf"], ["train", "--model", "dmd"], ["evaluate"]):
+        one_error_line(
+            koop(*stage, *common(study)),
+            "trajectories.zarr: stale, it was simulated with other simulate.block params",
+        )
+
+
+# --- resources: full disk, read-only folders -----------------------------------------
+
+
+def test_full_disk_while_writing_an_artefact(study: Study, monkeypatch) -> None:
+    rbf = study.data / "block" / "rbf" / "rbf.zarr"
+    before = file_digest(rbf)
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(store.GroupWriter, "put_tree", full)
+    err = one_error_line(
+        koop("cluster-rbf", "--model", "rbf", *common(study)),
+        "rbf.zarr: cannot be written (No space left on device); free disk space and rerun",
+    )
+    assert ".tmp-" not in err
+    assert file_digest(rbf) == before
+    assert hidden_leftovers(rbf.parent) == []
+
+
+def test_full_disk_while_writing_metrics(study: Study, monkeypatch) -> None:
+    metrics = study.data / "block" / "metrics.json"
+    before = metrics.read_bytes()
+    real_write_text = Path.write_text
+
+    def full(self: Path, *args, **kwargs):
+        if self.name.startswith(".metrics.json.tmp-"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return real_write_text(self, *args, **kwargs)
+
+    monkeypatch.setattr(Path, "write_text", full)
+    one_error_line(
+        koop("evaluate", *common(study)),
+        "metrics.json: cannot be written (No space left on device)",
+    )
+    assert metrics.read_bytes() == before
+    assert hidden_leftovers(metrics.parent) == []
+
+
+def test_unwritable_folder_names_the_artefact(study: Study, monkeypatch) -> None:
+    def denied(self, path, tmp, kind):
+        raise PermissionError(errno.EACCES, "Permission denied", str(tmp))
+
+    monkeypatch.setattr(store.GroupWriter, "__init__", denied)
+    err = one_error_line(
+        koop("cluster-rbf", "--model", "rbf", *common(study)),
+        "rbf.zarr: cannot be written (Permission denied); the folder is not writable",
+    )
+    assert ".tmp-" not in err
+
+
+def test_os_errors_outside_writes_name_the_artefact_not_its_temp_sibling() -> None:
+    from koopcli.cli import _os_error_line
+
+    exc = OSError(errno.EIO, "Input/output error", "data/peg/.rbf.zarr.tmp-0123abcd/zarr.json")
+    assert _os_error_line(exc) == "data/peg/rbf.zarr: Input/output error"
+    assert "is a directory" in _os_error_line(IsADirectoryError(errno.EISDIR, "x", "a/b"))
+
+
+# --- clean-up and locking ------------------------------------------------------------
+
+
+def test_leftovers_of_killed_runs_are_removed(study: Study) -> None:
+    folder = study.data / "block" / "rbf"
+    for name in (".rbf.zarr.tmp-0badf00d", ".rbf.zarr.old-0badf00d"):
+        (folder / name).mkdir()
+        (folder / name / "zarr.json").write_text("{}")
+    (folder / ".rbf_uniform.zarr.tmp-0badf00d").mkdir()  # another output's: left alone
+    assert koop("cluster-rbf", "--model", "rbf", *common(study)).exit_code == 0
+    assert hidden_leftovers(folder) == [".rbf_uniform.zarr.tmp-0badf00d"]
+
+
+HOLD_LOCK = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from koopcli.io.store import output_lock
+    with output_lock(Path(sys.argv[1])):
+        print("locked", flush=True)
+        time.sleep(60)
+""")
+
+
+def test_a_second_writer_of_one_output_is_refused(study: Study) -> None:
+    out = study.data / "block" / "models" / "dmd.zarr"
+    before = file_digest(out)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(out)],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        one_error_line(
+            koop("train", "--model", "dmd", *common(study)),
+            "dmd.zarr: another koop process is writing it",
+        )
+    finally:
+        holder.kill()
+        holder.wait()
+    assert file_digest(out) == before
+    assert koop("train", "--model", "dmd", *common(study)).exit_code == 0  # lock released
+
+
+def test_lock_is_reentrant_and_removed_after(tmp_path: Path) -> None:
+    out = tmp_path / "a.zarr"
+    with store.output_lock(out), store.output_lock(out):
+        assert store.lock_path(out).exists()
+        store.write_group(out, "x", {"a": np.zeros(2)}, {})
+    assert not store.lock_path(out).exists()
+
+
+KILLED_MID_WRITE = textwrap.dedent("""
+    import sys, time
+    import numpy as np
+    from koopcli.io import store
+    real_seal = store.GroupWriter._seal
+    def slow_seal(self):
+        print("writing", flush=True)
+        time.sleep(60)
+        real_seal(self)
+    store.GroupWriter._seal = slow_seal
+    store.write_group(sys.argv[1], "x", {"a": np.full(1000, 2.0)}, {})
+""")
+
+
+def test_kill_9_during_a_write_keeps_the_previous_artefact(tmp_path: Path) -> None:
+    out = tmp_path / "a.zarr"
+    store.write_group(out, "x", {"a": np.full(1000, 1.0)}, {})
+    writer = subprocess.Popen([sys.executable, "-c", KILLED_MID_WRITE, str(out)],
+                              stdout=subprocess.PIPE, text=True)
+    assert writer.stdout.readline().strip() == "writing"
+    os.kill(writer.pid, signal.SIGKILL)
+    writer.wait()
+    assert any(".tmp-" in name for name in hidden_leftovers(tmp_path))
+    assert np.all(store.open_group(out, "x", "x").array("a") == 1.0)
+    store.write_group(out, "x", {"a": np.full(1000, 3.0)}, {})
+    assert hidden_leftovers(tmp_path) == []
+    assert np.all(store.open_group(out, "x", "x").array("a") == 3.0)
+
+
+# --- determinism ---------------------------------------------------------------------
+
+FIT_TWICE = textwrap.dedent("""
+    import sys
+    import numpy as np
+    from koopcli.models import TrainingSet
+    from koopcli.models.linear_fit import fit_edmd
+    from koopcli.observables import state_lift
+    from koopcli.observables.rbf import Rbf, RbfConfig
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(40, 60, 2)).cumsum(axis=1) * 0.05
+    rbf = Rbf(RbfConfig(n_centers=40, eps=0.6, placement="kmeans", kmeans_n_init=2)).fit(
+        x.reshape(-1, 2), np.random.default_rng(1))
+    lifted = state_lift(2, rbf)
+    model = fit_edmd(lifted, TrainingSet(x, np.full(40, 60)), 1e-10)
+    np.savez(sys.argv[1], centres=rbf.to_arrays()["centers"], K=model.K)
+""")
+
+
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_results_do_not_depend_on_the_thread_count(tmp_path: Path, threads: str) -> None:
+    """Bit-identical for one thread count. Across thread counts the k-means centres are
+    bit-identical here and K agrees to 1e-10 of its largest entry: the multi-threaded BLAS
+    and LAPACK calls of the solve sum in another order (measured: 4e-12)."""
+    outs = []
+    for n in ("1", threads):
+        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n,
+               "MKL_NUM_THREADS": n}
+        out = tmp_path / f"c{n}-{len(outs)}.npz"
+        subprocess.run([sys.executable, "-c", FIT_TWICE, str(out)], env=env, check=True)
+        outs.append(np.load(out))
+    for name in ("centres", "K"):
+        if threads == "1":
+            assert np.array_equal(outs[0][name], outs[1][name]), name
+        else:
+            scale = np.abs(outs[0][name]).max()
+            np.testing.assert_allclose(outs[0][name], outs[1][name], rtol=0, atol=1e-10 * scale)
