@@ -128,9 +128,9 @@ stages:
   control:                   # the block takes a force input; the peg does not (yet)
     cmd: koop control --system block
     deps:
-      - data/block/rbf/rbf.zarr
+      - data/block/trajectories.zarr   # its fingerprint: the RBF set must be of this data
+      - data/block/rbf/${control.block.rbf_model}.zarr
       - koopcli/control
-      - koopcli/models/edmdc.py
       - koopcli/models/base.py
       - koopcli/models/linear_fit.py
       - koopcli/observables
@@ -147,7 +147,7 @@ stages:
       - systems.block
       - rbf_models
       - simulate.block
-      - cluster_rbf.block.rbf
+      - cluster_rbf.block.${control.block.rbf_model}
       - control.block
     outs:
       - data/block/control
@@ -163,6 +163,11 @@ stages:
       - koopcli/stages/report.py
       - koopcli/sweep.py
       - koopcli/metrics_schema.py
+      - koopcli/metrics.py
+      - koopcli/stats.py
+      - koopcli/models/__init__.py   # the registry: roles, descriptions, colours
+      - koopcli/io
+      - koopcli/params.py
     params:
       - seed
       - report
@@ -170,6 +175,7 @@ stages:
       - models
       - rbf_models
       - evaluate
+      - train                # each entry's stride (staleness of its evaluation)
       - control
     outs:
       - reports/report.html:

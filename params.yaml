@@ -160,7 +160,8 @@ train:                       # only what the study sets; `koop params train.<ent
     combined: {windows_per_epoch: 4096, max_epochs: 10}
 
 control:                     # Koopman MPC through contact, closed loop on the true block
-  block: {}                  # `koop params control.block` lists every setting
+  block:                     # `koop params control.block` lists every setting
+    rbf_model: rbf           # the RBF set EDMDc lifts with (dvc.yaml depends on it by name)
 
 evaluate:
   confidence: 0.95           # Student-t and bootstrap intervals over validation drops

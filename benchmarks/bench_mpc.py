@@ -33,7 +33,7 @@ from koopcli.control import (  # noqa: E402
     tune_pid,
 )
 from koopcli.control.closed_loop import run_many  # noqa: E402
-from koopcli.models.edmdc import fit_edmdc  # noqa: E402
+from koopcli.control.edmdc import fit_edmdc  # noqa: E402
 from koopcli.observables import state_lift  # noqa: E402
 from koopcli.observables.rbf import Rbf, RbfConfig  # noqa: E402
 from koopcli.systems.block import BlockConfig, SlidingBlock, random_excitation  # noqa: E402

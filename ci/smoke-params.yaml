@@ -39,7 +39,7 @@ train:
     combined: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
                batch_size: 32, device: cpu}
 control:
-  block: {n_train: 8, n_val: 2, train_duration: 1.0, n_tasks: 4, n_inside: 2, run_duration: 0.5,
+  block: {rbf_model: rbf, n_train: 8, n_val: 2, train_duration: 1.0, n_tasks: 4, n_inside: 2, run_duration: 0.5,
           pid_kp: [20, 100], pid_ki: [0, 50], pid_kd: [3, 10], pid_n_tasks: 2}
 evaluate:
   horizons: [10, 20]

@@ -52,7 +52,7 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-_TEMP_SIBLING = re.compile(r"\.([^/]+)\.(?:tmp|old)-[0-9a-f]{8}")
+_TEMP_SIBLING = re.compile(r"\.([^/]+)\.(?:tmp|old)-[0-9a-f]{8,32}")
 
 
 def _os_error_line(exc: OSError) -> str:
@@ -315,7 +315,8 @@ def control(
     metrics = metrics or stage.control_metrics_path(data_dir, system)
     with _writing(out_dir, metrics):
         s = stage.run(p, system, rbf or a.rbf_path(data_dir, system, cfg.rbf_model), out_dir,
-                      metrics, a.timing_path(data_dir, system, "control"))
+                      metrics, a.timing_path(data_dir, system, "control"),
+                      a.trajectories_path(data_dir, system))
     rows = []
     for name, block in s["metrics"]["controllers"].items():
         every = block["subsets"]["all"]

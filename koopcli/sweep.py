@@ -314,10 +314,7 @@ def write(summary: Summary, out: Path) -> list[Path]:
     paths = [out / SUMMARY, out / TABLE, out / PLOT]
     write_file_atomic(paths[0], summary_json(summary))
     write_file_atomic(paths[1], summary_csv(summary))
-    png = plot_png(summary)
-    tmp = out / f".{PLOT}.tmp-write"
-    tmp.write_bytes(png)
-    tmp.replace(paths[2])
+    write_file_atomic(paths[2], plot_png(summary))
     return paths
 
 

@@ -16,8 +16,8 @@ from koopcli.control import (
     tracking_metrics,
     tune_pid,
 )
+from koopcli.control.edmdc import ControlledKoopman, fit_edmdc
 from koopcli.control.metrics import constraint_violations, rms_error, settle_time
-from koopcli.models.edmdc import ControlledKoopman, fit_edmdc
 from koopcli.observables import state_lift
 from koopcli.observables.identity import IdentityLift
 from koopcli.systems.block import BlockConfig, SlidingBlock, random_excitation

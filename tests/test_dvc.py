@@ -38,12 +38,18 @@ def params_keys(stage: dict[str, Any]) -> list[str]:
     return keys
 
 
-def substitute(text: str, values: dict[str, str]) -> str:
+def substitute(text: str, values: dict[str, str], params: dict[str, Any] | None = None) -> str:
+    """``${...}`` filled from the instance's ``values``, else from params (a dotted key)."""
+    params = PARAMS if params is None else params
+
     def one(match: re.Match) -> str:
         name = match.group(1)
-        if name not in values:
-            raise KeyError(f"no value for ${{{name}}} in {text!r}")
-        return values[name]
+        if name in values:
+            return values[name]
+        try:
+            return str(substitute_ref(match.group(0), params))
+        except (KeyError, TypeError, AssertionError):
+            raise KeyError(f"no value for ${{{name}}} in {text!r}") from None
 
     return re.sub(r"\$\{([^}]+)\}", one, text)
 
@@ -76,7 +82,7 @@ def substitute_ref(ref: Any, params: dict[str, Any]) -> Any:
 def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[list[str]]:
     template = body(STAGES[name])
     return [
-        [substitute(p, values) for p in paths(template.get(field, []))]
+        [substitute(p, values, params) for p in paths(template.get(field, []))]
         for values in instances(name, params)
     ]
 
@@ -113,11 +119,9 @@ def test_device_is_in_no_stage_params_and_only_in_deep_model_blocks() -> None:
                 assert MODELS[model].deep, f"train.{entry}.{model}.device"
 
 
-def test_every_stage_but_report_depends_on_io_and_params() -> None:
+def test_every_stage_depends_on_io_and_params() -> None:
     for name, stage in STAGES.items():
         deps = paths(body(stage)["deps"])
-        if name == "report":
-            continue
         assert "koopcli/io" in deps, name
         assert "koopcli/params.py" in deps, name
 

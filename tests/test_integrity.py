@@ -176,6 +176,23 @@ def test_trajectories_of_other_params_are_stale(study: Study) -> None:
         )
 
 
+def test_models_of_other_trajectories_with_the_same_params_are_stale(study: Study) -> None:
+    """Freshness follows the data, not only the params: a set re-simulated by other code
+    with the same params has other digests, so the models made from the old one are stale."""
+    from koopcli.io.artefacts import Split, read_trajectories, write_trajectories
+
+    path = study.data / "block" / "trajectories.zarr"
+    data = read_trajectories(path, "block")
+    moved = Split(data.train.t, data.train.x * (1 + 1e-9), data.train.per_sample,
+                  data.train.per_trajectory)
+    write_trajectories(path, moved, data.val, dict(data.attrs))
+    one_error_line(
+        koop("evaluate", *common(study)),
+        "stale, it was made from another trajectory set than the one on disk",
+        "rerun `koop train --system block --model",
+    )
+
+
 # --- resources: full disk, read-only folders -----------------------------------------
 
 
@@ -311,6 +328,15 @@ def test_kill_9_during_a_write_keeps_the_previous_artefact(tmp_path: Path) -> No
     store.write_group(out, "x", {"a": np.full(1000, 3.0)}, {})
     assert hidden_leftovers(tmp_path) == []
     assert np.all(store.open_group(out, "x", "x").array("a") == 3.0)
+
+
+def test_killed_between_the_two_renames_puts_the_old_artefact_back(tmp_path: Path) -> None:
+    out = tmp_path / "a.zarr"
+    store.write_group(out, "x", {"a": np.full(10, 1.0)}, {})
+    out.rename(tmp_path / ".a.zarr.old-0123abcd")  # the new one never arrived
+    with store.output_lock(out):
+        assert np.all(store.open_group(out, "x", "x").array("a") == 1.0)
+    assert hidden_leftovers(tmp_path) == []
 
 
 # --- determinism ---------------------------------------------------------------------

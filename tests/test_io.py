@@ -145,7 +145,7 @@ def test_per_sample_and_per_trajectory_arrays_round_trip(tmp_path: Path) -> None
     path = tmp_path / "t.zarr"
     write_trajectories(path, split, split, attrs)
     data = read_trajectories(path, "other")
-    assert data.fingerprint == "f"
+    assert data.params_fingerprint == "f" and data.fingerprint != "f"  # content-based
     np.testing.assert_array_equal(data.train.x, x)
     assert data.val.per_sample["contact"].dtype == np.int8
     np.testing.assert_array_equal(data.val.per_trajectory["task_end"], [5, 3, 1])

@@ -28,7 +28,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from koopcli.models.edmdc import ControlledKoopman
+from koopcli.control.edmdc import ControlledKoopman
 
 
 @dataclass(frozen=True)

@@ -64,5 +64,6 @@ def tune_pid(
     for p, i, d in itertools.product(kp, ki, kd):
         gains = PIDGains(float(p), float(i), float(d))
         tried.append((gains, float(score(PID(gains, dt, u_max)))))
-    best = min(tried, key=lambda gs: gs[1])
+    # a diverged trial scores NaN: rank it last, never first
+    best = min(tried, key=lambda gs: gs[1] if np.isfinite(gs[1]) else np.inf)
     return best[0], best[1], tried

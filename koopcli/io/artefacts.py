@@ -34,6 +34,7 @@ from koopcli.models import FITTED, FittedModel
 from koopcli.models.base import ChunkedTrainingSet
 from koopcli.observables import lift_from_arrays
 from koopcli.observables.rbf import RbfLift
+from koopcli.params import fingerprint as fingerprint_of
 from koopcli.systems import System, get_system
 
 INDEX_KEYS = ("task_end", "eval_end", "first_two_point")
@@ -67,6 +68,20 @@ def plots_path(data_dir: Path, entry: str, model: str) -> Path:
 
 def history_path(data_dir: Path, entry: str, model: str) -> Path:
     return data_dir / entry / "plots" / f"{model}_train.csv"
+
+
+def control_dir(data_dir: Path, entry: str) -> Path:
+    return data_dir / entry / "control"
+
+
+def control_path(data_dir: Path, entry: str, controller: str) -> Path:
+    return control_dir(data_dir, entry) / f"{controller}.zarr"
+
+
+def control_metrics_path(data_dir: Path, entry: str) -> Path:
+    """Beside, not inside, the ``control`` folder: DVC cannot track a metrics file inside
+    another output of the same stage."""
+    return data_dir / entry / "control_metrics.json"
 
 
 def timing_path(data_dir: Path, entry: str, stage: str) -> Path:
@@ -178,10 +193,39 @@ class TrajectorySet:
     train: Split | LazySplit
     val: Split | LazySplit
     attrs: dict[str, Any]
+    content: str = ""
+    """Hash of the params fingerprint and every array's digest: what downstream records."""
 
     @property
     def fingerprint(self) -> str:
+        """Identifies these very arrays (a re-simulation with other code differs)."""
+        return self.content
+
+    @property
+    def params_fingerprint(self) -> str:
+        """What ``simulate`` made them from (module, seed, params)."""
         return str(self.attrs["fingerprint"])
+
+
+def _content_fingerprint(art: Artefact) -> str:
+    digests = {}
+    for split in ("train", "val"):
+        try:
+            group = art.group[split]
+        except KeyError:
+            raise art.corrupt(f"has no group {split!r}") from None
+        for name in sorted(group.array_keys()):
+            digests[f"{split}/{name}"] = dict(group[name].attrs).get("digest")
+    return fingerprint_of(art.attr("fingerprint", str), digests)
+
+
+def read_trajectory_fingerprint(path: Path, entry: str) -> str:
+    """The content fingerprint of the trajectory set at ``path`` from its attributes alone
+    (no array is read: readers of the arrays check them against these digests)."""
+    art = open_group(path, "trajectories", f"`koop simulate --system {entry}`")
+    if art.attr("entry", str) != entry:
+        raise art.corrupt(f"holds study entry {art.attr('entry')!r}, not {entry!r}")
+    return _content_fingerprint(art)
 
 
 def build_system(data: TrajectorySet) -> System:
@@ -261,7 +305,8 @@ def read_trajectories(path: Path, entry: str, lazy: bool = False) -> TrajectoryS
             if tuple(value.shape) != tuple(x.shape[: value.ndim]):
                 raise art.corrupt(f"{name}/{key} has shape {value.shape}, x has {x.shape}")
         splits[name] = (LazySplit if lazy else Split)(t, x, per_sample, per_traj)
-    return TrajectorySet(path, splits["train"], splits["val"], art.attrs)
+    return TrajectorySet(path, splits["train"], splits["val"], art.attrs,
+                         _content_fingerprint(art))
 
 
 # --- members: RBF sets and fitted models, one per replicate --------------------------

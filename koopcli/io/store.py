@@ -89,10 +89,17 @@ def lock_path(path: Path) -> Path:
 
 
 def clean_leftovers(path: Path) -> list[Path]:
-    """Remove temporary and aside copies of ``path`` left by killed runs; call under the lock."""
-    removed = []
+    """Remove temporary and aside copies of ``path`` left by killed runs; call under the lock.
+
+    A run killed between moving the old artefact aside and moving the new one in leaves no
+    ``path`` and one ``.old-*`` copy: that copy is the last good artefact and is put back.
+    """
+    removed: list[Path] = []
     if not path.parent.is_dir():
         return removed
+    aside = sorted(path.parent.glob(f".{path.name}.old-*"))
+    if not path.exists() and len(aside) == 1:
+        os.replace(aside[0], path)
     for pattern in (f".{path.name}.tmp-*", f".{path.name}.old-*"):
         for stale in path.parent.glob(pattern):
             if stale.is_dir():
@@ -352,13 +359,17 @@ def write_group(
         writer.attrs.update(attrs)
 
 
-def write_file_atomic(path: str | Path, text: str) -> None:
-    """Write a text file via a temporary sibling and rename, under the output's lock."""
+def write_file_atomic(path: str | Path, text: str | bytes) -> None:
+    """Write a text (or bytes) file via a temporary sibling and rename, under the output's
+    lock."""
     path = Path(path)
     with output_lock(path):
         tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
         try:
-            tmp.write_text(text)
+            if isinstance(text, bytes):
+                tmp.write_bytes(text)
+            else:
+                tmp.write_text(text)
             os.replace(tmp, path)
         except OSError as exc:
             raise write_error(path, exc) from None
@@ -450,7 +461,9 @@ class Artefact:
             raise self.corrupt(
                 f"array {name!r} has a corrupt chunk ({type(exc).__name__}: {exc})"
             ) from None
-        digest = hashlib.blake2b(np.ascontiguousarray(value).tobytes(), digest_size=16)
+        # a view of the bytes, not a copy: the memory check above allowed one array
+        digest = hashlib.blake2b(np.ascontiguousarray(value).reshape(-1).view(np.uint8),
+                                 digest_size=16)
         all_finite = value.dtype.kind not in "fc" or bool(np.isfinite(value).all())
         self._check_values(name, record, f"{DIGEST}:{digest.hexdigest()}", all_finite, finite)
         if ndim is not None and value.ndim != ndim:

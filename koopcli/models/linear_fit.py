@@ -89,4 +89,7 @@ def fit_edmd(lift: Lift, data: TrainingData, ridge: float) -> LinearKoopman:
         raise ValueError("the training windows hold no consecutive pairs")
     G, A, _ = accumulate_gram(lift, data)
     K = solve_koopman(G, A, ridge)
+    if not np.all(np.isfinite(K)):
+        raise ValueError("the least-squares solve gave a non-finite K (non-finite lifted "
+                         "training states?); check the data and the lift")
     return LinearKoopman(K, state_output_map(data.n_state, lift.n_out), lift)

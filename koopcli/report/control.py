@@ -13,7 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from koopcli.errors import KoopError
-from koopcli.io.artefacts import timing_path
+from koopcli.io.artefacts import control_dir, control_metrics_path, rbf_path, timing_path
 from koopcli.io.store import open_group
 from koopcli.params import Params, dump
 from koopcli.report.document import Document
@@ -172,8 +172,6 @@ def _read_runs(out_dir: Path, names: list[str], entry: str) -> dict[str, dict[st
 
 def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -> None:
     """The section, if ``koop control`` has run for ``entry``; nothing otherwise."""
-    from koopcli.stages.control import control_dir, control_metrics_path
-
     path = control_metrics_path(data_dir, entry)
     if not path.is_file():
         return
@@ -189,6 +187,15 @@ def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -
     if m.get("params") != current or m.get("seed") != params.seed:
         doc.paragraph(f"Control results are stale (made with other control.{entry} params or "
                       f"seed than params.yaml holds); rerun koop control --system {entry}.")
+        return
+    rbf_model = m["params"].get("rbf_model", "")
+    try:
+        rbf_now = open_group(rbf_path(data_dir, entry, rbf_model), "rbf", "cluster-rbf").attrs
+    except KoopError:
+        rbf_now = {}
+    if m.get("inputs", {}).get("rbf") != rbf_now.get("fingerprint"):
+        doc.paragraph(f"Control results are stale (made with another RBF set than "
+                      f"data/{entry}/rbf/{rbf_model}.zarr); rerun koop control --system {entry}.")
         return
     p, labels = m["params"], {n: m["controllers"][n]["label"] for n in names}
     ol = m["model"]["open_loop"]

@@ -32,17 +32,25 @@ from scipy import stats
 from koopcli.control import PID, BlockNMPC, KoopmanMPC, MPCWeights, run_many, tune_pid
 from koopcli.control.closed_loop import ClosedLoopRun
 from koopcli.control.config import ControlConfig
+from koopcli.control.edmdc import ControlledKoopman, fit_edmdc
 from koopcli.control.metrics import tracking_metrics
 from koopcli.errors import ArtefactError, KoopError, ParamsError
-from koopcli.io.artefacts import RbfSet, read_rbf, write_timing
-from koopcli.io.store import write_file_atomic, write_group
+from koopcli.io.artefacts import (  # noqa: F401 - path helpers re-exported for callers
+    RbfSet,
+    control_dir,
+    control_metrics_path,
+    control_path,
+    read_rbf,
+    read_trajectory_fingerprint,
+    write_timing,
+)
+from koopcli.io.store import open_group, write_file_atomic, write_group
 from koopcli.metrics import json_safe, t_interval
-from koopcli.models.edmdc import ControlledKoopman, fit_edmdc
 from koopcli.observables import state_lift
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import rng_for
-from koopcli.stages.freshness import simulation_fingerprint
+from koopcli.stages.freshness import check_rbf, simulation_fingerprint
 from koopcli.systems.block import SlidingBlock, random_excitation
 
 CONTROLLERS: dict[str, str] = {
@@ -55,40 +63,23 @@ CONTROLLERS: dict[str, str] = {
 SUBSETS = ("all", "inside", "outside")
 
 
-def control_dir(data_dir: Path, entry: str) -> Path:
-    return data_dir / entry / "control"
-
-
-def control_path(data_dir: Path, entry: str, controller: str) -> Path:
-    return control_dir(data_dir, entry) / f"{controller}.zarr"
-
-
-def control_metrics_path(data_dir: Path, entry: str) -> Path:
-    """Beside, not inside, the ``control`` folder: DVC cannot track a metrics file inside
-    another output of the same stage."""
-    return data_dir / entry / "control_metrics.json"
 
 
 # --- inputs ------------------------------------------------------------------------------
 
 
-def check_rbf_current(params: Params, entry: str, name: str, rbf_set: RbfSet) -> None:
-    """The RBF set was fitted, with the current ``cluster_rbf.<entry>.<name>`` params and
-    seed, on the trajectories the current ``simulate.<entry>`` makes (what
-    :func:`koopcli.stages.freshness.check_rbf` checks, without reading the trajectories)."""
-    rerun = f"`koop cluster-rbf --system {entry} --model {name}`"
-    if rbf_set.attrs["inputs"].get("trajectories") != simulation_fingerprint(params, entry):
+def check_rbf_current(params: Params, entry: str, name: str, rbf_set: RbfSet,
+                      trajectories: Path) -> None:
+    """The RBF set is current: fitted on the trajectory set at ``trajectories`` (which the
+    current ``simulate.<entry>`` made) with the current ``cluster_rbf.<entry>.<name>``
+    params and seed. Only attributes are read, not the trajectories' arrays."""
+    art = open_group(trajectories, "trajectories", f"`koop simulate --system {entry}`")
+    if art.attrs.get("fingerprint") != simulation_fingerprint(params, entry):
         raise ArtefactError(
-            f"{rbf_set.path}: stale, it was fitted on trajectories simulated with other "
-            f"simulate.{entry} params (or seed); rerun `koop simulate --system {entry}` "
-            f"and {rerun}"
+            f"{trajectories}: stale, it was simulated with other simulate.{entry} params (or "
+            f"seed) than the params file holds; rerun `koop simulate --system {entry}`"
         )
-    if (rbf_set.attrs.get("params") != dump(params.rbf_set(entry, name))
-            or rbf_set.attrs.get("seed") != params.seed):
-        raise ArtefactError(
-            f"{rbf_set.path}: stale, it was fitted with other cluster_rbf.{entry}.{name} "
-            f"params (or seed) than the params file holds; rerun {rerun}"
-        )
+    check_rbf(params, entry, name, rbf_set, read_trajectory_fingerprint(trajectories, entry))
 
 
 def _block(params: Params, entry: str, cfg: ControlConfig) -> SlidingBlock:
@@ -251,11 +242,15 @@ def run(
     out_dir: Path,
     metrics_out: Path,
     timing: Path,
+    trajectories: Path | None = None,
 ) -> dict[str, Any]:
+    """``trajectories``: the entry's trajectory set the RBF set was fitted on (default:
+    ``trajectories.zarr`` of the entry's data folder, two levels above ``rbf_path``)."""
     cfg = params.control(entry)
     block = _block(params, entry, cfg)
     rbf_set = read_rbf(rbf_path, entry, cfg.rbf_model)
-    check_rbf_current(params, entry, cfg.rbf_model, rbf_set)
+    trajectories = trajectories or Path(rbf_path).parent.parent / "trajectories.zarr"
+    check_rbf_current(params, entry, cfg.rbf_model, rbf_set, trajectories)
     bc = block.config
     u_max = cfg.u_max * bc.breakaway_force
     band = bc.breakaway_force / bc.stiffness

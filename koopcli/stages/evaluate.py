@@ -241,8 +241,8 @@ def run(
         "inputs": inputs,
         "fingerprint": evaluation_fingerprint(params, entry, inputs),
     }
+    parse_metrics(summary, str(metrics_out))  # the schema the report reads, before any write
     write_eval(out, {**tree, "t": val.t[: n_steps + 1], "eval_end": end}, attrs)
-    parse_metrics(summary, str(metrics_out))  # the schema the report reads: drift fails here
     write_file_atomic(metrics_out, json.dumps(summary, indent=2, allow_nan=False) + "\n")
     for model, text in plots.items():
         write_file_atomic(plots_path(data_dir, entry, model), text)

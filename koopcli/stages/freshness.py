@@ -22,7 +22,7 @@ def simulation_fingerprint(params: Params, entry: str) -> str:
 
 def check_trajectories(params: Params, entry: str, data: Any) -> None:
     """``data`` (a ``TrajectorySet``) was simulated with the current ``simulate.<entry>``."""
-    if data.fingerprint != simulation_fingerprint(params, entry):
+    if data.params_fingerprint != simulation_fingerprint(params, entry):
         raise ArtefactError(
             f"{data.path}: stale, it was simulated with other simulate.{entry} params (or "
             f"seed) than the params file holds; rerun `koop simulate --system {entry}`"
@@ -37,11 +37,13 @@ def _upstream(path: Any, what: str, recorded: Any, current: str, rerun: str) -> 
         )
 
 
-def check_rbf(params: Params, entry: str, model: str, rbf_set: Any, data: Any) -> None:
-    """RBF set ``rbf_set`` was fitted on ``data`` with the current ``cluster_rbf`` params."""
+def check_rbf(params: Params, entry: str, model: str, rbf_set: Any, data_fingerprint: str
+              ) -> None:
+    """RBF set ``rbf_set`` was fitted on the trajectories whose content fingerprint is
+    ``data_fingerprint``, with the current ``cluster_rbf`` params."""
     rerun = f"`koop cluster-rbf --system {entry} --model {model}`"
     _upstream(rbf_set.path, "trajectory set", rbf_set.attrs["inputs"].get("trajectories"),
-              data.fingerprint, rerun)
+              data_fingerprint, rerun)
     own = dump(params.rbf_set(entry, model))
     if rbf_set.attrs.get("params") != own or rbf_set.attrs.get("seed") != params.seed:
         raise ArtefactError(

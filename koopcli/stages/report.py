@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from koopcli import __version__
-from koopcli.errors import ArtefactError
+from koopcli.errors import ArtefactError, KoopError
 from koopcli.io import artefacts as a
 from koopcli.io.store import write_file_atomic
 from koopcli.metrics_schema import TO_END, Comparison, Interval, Metrics, load_metrics
@@ -259,7 +259,12 @@ def _sweeps(doc: Document, data_dir: Path) -> None:
     """The "Sweeps" section, if ``koop sweep-report`` left summaries in data/sweeps/."""
     from koopcli.sweep import SWEEPS_DIR, read_summaries
 
-    summaries = read_summaries(data_dir / SWEEPS_DIR.relative_to("data"))
+    try:
+        summaries = read_summaries(data_dir / SWEEPS_DIR.relative_to("data"))
+    except KoopError as exc:  # the report shows what exists; a bad summary is said, not fatal
+        doc.heading("Sweeps")
+        doc.paragraph(f"A sweep summary could not be read: {exc}")
+        return
     if summaries:
         sweep_section(doc, summaries)
 

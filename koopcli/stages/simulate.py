@@ -126,7 +126,8 @@ def run(
                 for name, dtype in schema.per_sample.items():
                     writer.create(f"{split}/{name}", (n, n_steps), dtype, finite=False,
                                   chunk_rows=rows)
-            job = ChunkJob(module, config, params.seed, t, str(writer.tmp))
+            # absolute: remote workers resolve a relative path in their own folder
+            job = ChunkJob(module, config, params.seed, t, str(writer.tmp.absolute()))
             with progress_bar(f"simulate {entry}", total=n_traj) as advance:
                 for chunk, arrays in runner.run(job, chunks, advance):
                     for name, values in arrays.items():

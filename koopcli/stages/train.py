@@ -31,6 +31,9 @@ from koopcli.progress import progress_bar, say
 from koopcli.seeding import int_seed_for
 from koopcli.stages.freshness import check_rbf, check_trajectories
 
+RUN_FACTS = ("resumed_from_epoch", "device")
+"""Fit facts that differ between runs of the same inputs: timing file, not artefact."""
+
 
 def resolve_device(requested: str) -> str:
     """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``."""
@@ -84,7 +87,7 @@ def run(
         if rbf is None:
             raise KoopError(f"--rbf: {model!r} lifts with an RBF set; give its path")
         rbf_set = read_rbf(rbf, entry, model)
-        check_rbf(params, entry, model, rbf_set, data)
+        check_rbf(params, entry, model, rbf_set, data.fingerprint)
         rbf_members = list(rbf_set.members)
         inputs["rbf"] = rbf_set.fingerprint
     replicates = len(rbf_members) if spec.uses_rbf else int(getattr(config, "replicates", 1))
@@ -121,13 +124,15 @@ def run(
             )
             try:
                 result = estimator.fit(train, context)
-            except ValueError as exc:
+            except (ValueError, np.linalg.LinAlgError) as exc:
                 raise KoopError(f"train.{entry}.{model}: {exc}") from None
             members.append(result.model)
             histories.append(result.history)
+            # how this run went (resumed, on which device) is not part of the model's bytes
+            run_facts = {k: result.info[k] for k in RUN_FACTS if k in result.info}
             infos.append({k: v for k, v in result.info.items()
-                          if isinstance(v, int | float | str | bool)})
-            timings.append(result.timing)
+                          if isinstance(v, int | float | str | bool) and k not in RUN_FACTS})
+            timings.append({**result.timing, **run_facts})
             advance(1)
     fit_seconds = time.perf_counter() - started
     radii = [float(np.max(np.abs(s))) if (s := m.spectrum()) is not None and s.size else None
