@@ -191,6 +191,18 @@ def test_training_lowers_the_multistep_validation_loss(block_data):
     assert np.all(np.isfinite(long)) and np.max(np.abs(long)) < 10 * np.max(np.abs(block_data))
 
 
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine")
+def test_training_on_cuda_learns_as_on_the_cpu(block_data):
+    """The GPU path trains and exports a float64 model like the CPU path (not bit-identical:
+    CUDA kernels sum in another order), with a validation error of the same size."""
+    data = TrainingSet.full(block_data)
+    on_cpu = Dkn(DknConfig(**TINY)).fit(data, FitContext(seed=1, device="cpu"))
+    on_gpu = Dkn(DknConfig(**TINY, device="cuda")).fit(data, FitContext(seed=1, device="cuda"))
+    assert on_gpu.model.K.dtype == np.float64 and np.all(np.isfinite(on_gpu.model.K))
+    assert min(on_gpu.history["val_loss"]) < 0.5 * on_gpu.history["val_loss"][0]
+    assert min(on_gpu.history["val_loss"]) < 2 * min(on_cpu.history["val_loss"])
+
+
 def encoder_of(model: LinearKoopman) -> EncoderLift:
     assert isinstance(model.lift, Concat)
     return next(p for p in model.lift.parts if isinstance(p, EncoderLift))
