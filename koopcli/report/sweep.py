@@ -89,8 +89,8 @@ def error_vs_lift(summary: Summary) -> Figure:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     level = f"{summary.confidence:.0%} " if summary.confidence else ""
-    fig.suptitle(f"sweep {summary.name} ({summary.entry}): mean over validation drops, "
-                 f"{level}interval")
+    fig.suptitle(f"sweep {summary.name} ({summary.entry})\nmean over validation drops, "
+                 f"{level}interval", fontsize=9)
     fig.tight_layout()
     return fig
 
