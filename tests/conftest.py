@@ -49,6 +49,25 @@ def write_params(path: Path, raw: dict[str, Any]) -> Path:
     return path
 
 
+def write_block_trajectories(path: Path, train: Any, val: Any, params: Any) -> None:
+    """Write splits ``train``/``val`` made by a test as the block trajectory set that the
+    parsed ``params`` would simulate (its stored params and fingerprint are current)."""
+    from koopcli.io.artefacts import write_trajectories
+    from koopcli.params import dump
+    from koopcli.stages.freshness import simulation_fingerprint
+
+    config = params.simulation("block")
+    write_trajectories(path, train, val, {
+        "system": "block",
+        "entry": "block",
+        "state_names": ["x", "xdot"],
+        "state_units": ["m", "m/s"],
+        "dt": config.dt,
+        "params": dump(config),
+        "fingerprint": simulation_fingerprint(params, "block"),
+    })
+
+
 @pytest.fixture
 def tiny_params(tmp_path: Path) -> Path:
     return write_params(tmp_path / "params.yaml", tiny_params_dict())

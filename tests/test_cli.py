@@ -17,7 +17,15 @@ import pytest
 
 from koopcli.io.artefacts import read_model, read_rbf, read_trajectories
 
-from .conftest import TINY_MODELS, TINY_RBF_MODELS, Study, koop, tiny_params_dict, write_params
+from .conftest import (
+    TINY_MODELS,
+    TINY_RBF_MODELS,
+    Study,
+    koop,
+    tiny_params_dict,
+    write_block_trajectories,
+    write_params,
+)
 
 
 def one_error_line(result, *needles: str, n_lines: int | None = 1) -> str:
@@ -430,10 +438,8 @@ def test_more_rbf_centres_than_samples_exit_2(tiny_study: Study, tmp_path: Path)
 
 
 def test_stride_longer_than_every_task_window_exit_2(tmp_path: Path) -> None:
-    from koopcli.io.artefacts import Split, write_trajectories
-    from koopcli.params import dump, parse_params
-    from koopcli.stages.freshness import simulation_fingerprint
-    from koopcli.systems.block import BlockConfig
+    from koopcli.io.artefacts import Split
+    from koopcli.params import parse_params
 
     raw = tiny_params_dict()
     raw["train"]["block"]["stride"] = 5
@@ -443,20 +449,6 @@ def test_stride_longer_than_every_task_window_exit_2(tmp_path: Path) -> None:
     x = np.random.default_rng(0).normal(size=(4, 41, 2))
     split = Split(t, x, per_trajectory={"task_end": np.full(4, 3), "eval_end": np.full(4, 3)})
     path = tmp_path / "data" / "block" / "trajectories.zarr"
-    config = BlockConfig(n_train=4, n_val=4, duration=0.4, dt=0.01)
-    write_trajectories(
-        path,
-        split,
-        split,
-        {
-            "system": "block",
-            "entry": "block",
-            "state_names": ["x", "xdot"],
-            "state_units": ["m", "m/s"],
-            "dt": 0.01,
-            "params": dump(config),
-            "fingerprint": simulation_fingerprint(parse_params(raw), "block"),
-        },
-    )
+    write_block_trajectories(path, split, split, parse_params(raw))
     result = koop("train", "--model", "dmd", "--params", params, "--data-dir", tmp_path / "data")
     one_error_line(result, "train.block.stride")

@@ -12,12 +12,12 @@ import pytest
 
 from koopcli.errors import KoopError
 from koopcli.io import artefacts as a
-from koopcli.io.artefacts import Split, write_trajectories
-from koopcli.params import dump, parse_params
+from koopcli.io.artefacts import Split
+from koopcli.params import parse_params
 from koopcli.stages import evaluate, train
 from koopcli.stages.evaluate import TO_END, horizon_keys, per_drop_rms
-from koopcli.stages.freshness import simulation_fingerprint
-from koopcli.systems.block import BlockConfig
+
+from .conftest import write_block_trajectories
 
 
 def test_per_drop_rms_masks_by_end_and_horizon() -> None:
@@ -92,20 +92,7 @@ def exact_study(tmp_path: Path):
     )
     data = tmp_path / "data"
     path = a.trajectories_path(data, "block")
-    write_trajectories(
-        path,
-        train_split,
-        val_split,
-        {
-            "system": "block",
-            "entry": "block",
-            "state_names": ["x", "xdot"],
-            "state_units": ["m", "m/s"],
-            "dt": 0.01,
-            "params": dump(BlockConfig(n_train=10, n_val=4, duration=0.4, dt=0.01)),
-            "fingerprint": simulation_fingerprint(params, "block"),  # current for params
-        },
-    )
+    write_block_trajectories(path, train_split, val_split, params)
     for model in ("dmd", "freeze"):
         train.run(params, "block", model, path, None, a.model_path(data, "block", model))
     return params, data, path, train_x, task_end, val_x
