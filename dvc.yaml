@@ -9,6 +9,7 @@ stages:
       cmd: koop simulate --system ${key}
       deps:
         - koopcli/systems/base.py
+        - koopcli/systems/excitation.py
         - koopcli/systems/${item}
         - koopcli/stages/simulate.py
         - koopcli/stages/freshness.py
@@ -53,6 +54,7 @@ stages:
       - data/${item.system}/rbf/${item.model}.zarr
       - koopcli/models
       - koopcli/observables
+      - koopcli/systems/excitation.py   # inputs on the model step
       - koopcli/stages/train.py
       - koopcli/stages/freshness.py
       - koopcli/io
@@ -77,6 +79,7 @@ stages:
       - data/${item.system}/trajectories.zarr
       - koopcli/models
       - koopcli/observables
+      - koopcli/systems/excitation.py   # inputs on the model step
       - koopcli/stages/train.py
       - koopcli/stages/freshness.py
       - koopcli/io
@@ -104,6 +107,7 @@ stages:
         - koopcli/models
         - koopcli/observables
         - koopcli/systems/base.py
+        - koopcli/systems/excitation.py
         - koopcli/systems/${item}
         - koopcli/stages/evaluate.py
         - koopcli/stages/freshness.py
@@ -125,16 +129,16 @@ stages:
         - data/${key}/curves:
             cache: false
 
-  control:                   # the block takes a force input; the peg does not (yet)
-    cmd: koop control --system block
+  control:                   # Koopman MPC on the block (the peg takes forces but has no control task)
+    cmd: koop control --system block_u
     deps:
-      - data/block/trajectories.zarr   # its fingerprint: the RBF set must be of this data
-      - data/block/rbf/${control.block.rbf_model}.zarr
+      - data/block_u/trajectories.zarr
+      - data/block_u/models      # the Koopman models control.block_u.models plans with
       - koopcli/control
-      - koopcli/models/base.py
-      - koopcli/models/linear_fit.py
+      - koopcli/models
       - koopcli/observables
       - koopcli/systems/base.py
+      - koopcli/systems/excitation.py
       - koopcli/systems/block
       - koopcli/stages/control.py
       - koopcli/stages/freshness.py
@@ -144,15 +148,16 @@ stages:
       - koopcli/seeding.py
     params:
       - seed
-      - systems.block
+      - systems.block_u
+      - models
       - rbf_models
-      - simulate.block
-      - cluster_rbf.block.${control.block.rbf_model}
-      - control.block
+      - simulate.block_u
+      - train.block_u
+      - control.block_u
     outs:
-      - data/block/control
+      - data/block_u/control
     metrics:
-      - data/block/control_metrics.json:
+      - data/block_u/control_metrics.json:
           cache: false
 
   report:

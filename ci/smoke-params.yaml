@@ -1,14 +1,18 @@
 # Smoke-sized study for CI (.ci/run): every stage of dvc.yaml on both systems, in minutes
 # (the peg_wide variant and the rbf_large/rbf_uniform sets run the same code paths).
 seed: 0
-systems: {block: block, peg: peg}
+systems: {block: block, block_u: block, peg: peg}
 models: [freeze, dmd, knn, poly, dkn]
 rbf_models: [rbf, combined]
 simulate:
   block: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01}
+  block_u: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01, excitation: {u_max: [9.81]}}
   peg: {n_train: 10, n_val: 4, duration: 0.2, dt: 1.0e-4}
 cluster_rbf:
   block:
+    rbf: {n_centers: 20, eps: 0.6, placement: kmeans, kmeans_n_init: 1}
+    combined: {n_centers: 8, eps: nearest, placement: kmeans, kmeans_n_init: 1}
+  block_u:
     rbf: {n_centers: 20, eps: 0.6, placement: kmeans, kmeans_n_init: 1}
     combined: {n_centers: 8, eps: nearest, placement: kmeans, kmeans_n_init: 1}
   peg:
@@ -17,6 +21,17 @@ cluster_rbf:
                replicates: 2}
 train:
   block:
+    stride: 1
+    freeze: {}
+    dmd: {}
+    knn: {k: 2}
+    poly: {degree: 3}
+    rbf: {ridge: 1.0e-10}
+    dkn: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
+          batch_size: 32, device: cpu}
+    combined: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
+               batch_size: 32, device: cpu}
+  block_u:
     stride: 1
     freeze: {}
     dmd: {}
@@ -39,8 +54,8 @@ train:
     combined: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
                batch_size: 32, device: cpu}
 control:
-  block: {rbf_model: rbf, n_train: 8, n_val: 2, train_duration: 1.0, n_tasks: 4, n_inside: 2, run_duration: 0.5,
-          pid_kp: [20, 100], pid_ki: [0, 50], pid_kd: [3, 10], pid_n_tasks: 2}
+  block_u: {models: [rbf, combined], n_tasks: 4, n_inside: 2, run_duration: 0.5,
+            pid_kp: [20, 100], pid_ki: [0, 50], pid_kd: [3, 10], pid_n_tasks: 2}
 evaluate:
   horizons: [10, 20]
   n_boot: 200

@@ -298,25 +298,24 @@ def sweep_report(
 @app.command()
 @user_errors
 def control(
-    system: SystemOpt = "block",
+    system: SystemOpt = "block_u",
     params: ParamsOpt = Path("params.yaml"),
     data_dir: DataOpt = Path("data"),
-    rbf: PathOpt = None,
     out_dir: PathOpt = None,
     metrics: PathOpt = None,
 ) -> None:
-    """Koopman MPC vs PID and NMPC in closed loop -> data/<entry>/control/, control_metrics."""
+    """Koopman MPC on the entry's trained models vs PID and NMPC in closed loop ->
+    data/<entry>/control/, control_metrics.json."""
     from koopcli.io import artefacts as a
     from koopcli.stages import control as stage
 
     p = _load(params, system)
-    cfg = p.control(system)
+    p.control(system)
     out_dir = out_dir or stage.control_dir(data_dir, system)
     metrics = metrics or stage.control_metrics_path(data_dir, system)
     with _writing(out_dir, metrics):
-        s = stage.run(p, system, rbf or a.rbf_path(data_dir, system, cfg.rbf_model), out_dir,
-                      metrics, a.timing_path(data_dir, system, "control"),
-                      a.trajectories_path(data_dir, system))
+        s = stage.run(p, system, data_dir, out_dir, metrics,
+                      a.timing_path(data_dir, system, "control"))
     rows = []
     for name, block in s["metrics"]["controllers"].items():
         every = block["subsets"]["all"]

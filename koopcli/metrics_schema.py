@@ -76,6 +76,8 @@ class ModelMetrics(_Strict):
     n_members: int
     n_lift: int | None
     """Lifted dimension (``None`` for a model without a lift, e.g. ``knn``)."""
+    n_input: int = 0
+    """Inputs the model takes (its ``B`` columns); 0: it ignores recorded inputs."""
     parameter_count: int | None
     spectral_radius_members: list[float | None] | None
     model_fingerprint: str
@@ -124,6 +126,8 @@ class Metrics(_Strict):
     entry: str
     system: str
     n_val: int
+    inputs: list[str] = []
+    """Inputs recorded with the trajectories (the rollouts used them); empty: none."""
     n_steps: int
     dt_model: float
     confidence: float

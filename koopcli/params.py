@@ -212,6 +212,28 @@ def _check_lists(top: TopLevel) -> list[str]:
     return errors
 
 
+def _check_inputs(source: str, entry: str, module: str, config: Any, stride: int
+                  ) -> list[str]:
+    """``simulate.<entry>.excitation`` fits the system's inputs, and each model step holds
+    one input."""
+    exc = getattr(config, "excitation", None)
+    if exc is None or module not in SYSTEMS:
+        return []
+    names = SYSTEMS[module].input_names
+    if not names:
+        return [f"{source}: simulate.{entry}.excitation: system {module!r} takes no input; "
+                "remove it"]
+    errors = []
+    if len(exc.u_max) != len(names):
+        errors.append(f"{source}: simulate.{entry}.excitation.u_max: needs one bound per "
+                      f"input ({', '.join(names)}), got {len(exc.u_max)}")
+    if exc.step_multiple % stride:
+        errors.append(f"{source}: simulate.{entry}.excitation.step_multiple: "
+                      f"{exc.step_multiple} is not a multiple of train.{entry}.stride="
+                      f"{stride}; each model step must hold one input")
+    return errors
+
+
 def parse_params(raw: Any, source: str = "params.yaml") -> Params:
     """Validate an already-loaded YAML document; ``ParamsError`` lists every bad field."""
     if not isinstance(raw, dict):
@@ -260,6 +282,7 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
                           f"{_describe_input(stride)}")
             stride = 1
         strides[entry] = stride
+        errors += _check_inputs(source, entry, module, simulate.get(entry), stride)
         train[entry] = {}
         for model in (*top.models, *top.rbf_models):
             if model not in section:
@@ -279,9 +302,12 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
         module = top.systems.get(entry)
         if module is None:
             errors.append(f"{source}: control.{entry}: {entry!r} is not in systems")
-        elif module in SYSTEMS and not hasattr(SYSTEMS[module], "simulate_input"):
-            errors.append(f"{source}: control.{entry}: system {module!r} takes no input; "
-                          "control runs only on systems with one (block)")
+        elif module != "block":
+            errors.append(f"{source}: control.{entry}: system {module!r} has no control task; "
+                          "control runs on the block")
+        elif getattr(simulate.get(entry), "excitation", None) is None and entry in simulate:
+            errors.append(f"{source}: control.{entry}: simulate.{entry} records no inputs; "
+                          f"add simulate.{entry}.excitation so its models learn a B")
     for section_name in ("simulate", "train", "cluster_rbf"):
         for entry in getattr(top, section_name):
             if entry not in top.systems:

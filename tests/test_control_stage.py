@@ -1,5 +1,6 @@
-"""The `koop control` stage on a tiny block study, through the CLI: artefacts, repeatable
-bytes, refusals (stale RBF set, bad params) and the report section."""
+"""The `koop control` stage on a tiny block study with recorded inputs, through the CLI:
+artefacts, repeatable bytes, refusals (stale or input-blind models, bad params) and the
+report section."""
 
 from __future__ import annotations
 
@@ -14,9 +15,7 @@ import yaml
 from tests.conftest import koop, tiny_params_dict, write_params
 
 TINY_CONTROL = {
-    "n_train": 6,
-    "n_val": 2,
-    "train_duration": 1.0,
+    "models": ["rbf", "dmd"],
     "horizon": 10,
     "pid_kp": [20, 50],
     "pid_ki": [0, 10],
@@ -32,8 +31,11 @@ TINY_CONTROL = {
 def _raw() -> dict:
     raw = tiny_params_dict()
     raw["rbf_models"] = ["rbf"]
+    raw["models"] = ["freeze", "dmd"]
+    raw["simulate"]["block"].update(n_train=12, excitation={"u_max": [9.81]})
     del raw["cluster_rbf"]["block"]["rbf_uniform"]
-    del raw["train"]["block"]["rbf_uniform"]
+    for name in ("rbf_uniform", "knn", "poly"):
+        del raw["train"]["block"][name]
     raw["control"] = {"block": dict(TINY_CONTROL)}
     return raw
 
@@ -51,6 +53,7 @@ def control_study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]
     data = root / "data"
     common = ["--system", "block", "--params", params, "--data-dir", data]
     for step in (["simulate", *common], ["cluster-rbf", *common, "--model", "rbf"],
+                 *(["train", *common, "--model", m] for m in ("rbf", "dmd", "freeze")),
                  ["control", *common]):
         result = koop(*step)
         assert result.exit_code == 0, (step, result.output)
@@ -61,14 +64,15 @@ def test_artefacts_and_metrics(control_study: tuple[Path, Path]) -> None:
     _, data = control_study
     from koopcli.io.store import open_group
 
-    for name in ("koopman_mpc", "pid", "nmpc"):
+    names = {"koopman_mpc_rbf", "koopman_mpc_dmd", "pid", "nmpc"}
+    for name in names:
         art = open_group(data / "block" / "control" / f"{name}.zarr", "control", "koop control")
         assert art.array("states").shape == (4, 31, 2)
         assert art.array("inputs").shape == (4, 30)
         assert art.array("targets").shape == (4,)
         assert art.array("starts").shape == (4, 2)
     m = json.loads((data / "block" / "control_metrics.json").read_text())
-    assert set(m["controllers"]) == {"koopman_mpc", "pid", "nmpc"}
+    assert set(m["controllers"]) == names
     for block in m["controllers"].values():
         for subset in ("all", "inside", "outside"):
             s = block["subsets"][subset]
@@ -76,10 +80,11 @@ def test_artefacts_and_metrics(control_study: tuple[Path, Path]) -> None:
                     "success"} <= set(s)
             assert 0 <= s["success"]["low"] <= s["success"]["rate"] <= s["success"]["high"] <= 1
         assert block["subsets"]["all"]["violations"] == 0
-    assert m["model"]["open_loop"]["rms_x_to_horizon_m"] > 0
+    assert m["models"]["rbf"]["open_loop"]["rms_x_to_horizon_m"] > 0
+    assert m["models"]["rbf"]["n_lift"] == 15 and m["models"]["dmd"]["n_lift"] == 3
     assert "median_s" not in json.dumps(m)  # no wall times in a DVC output
     timing = json.loads((data / "block" / "timing" / "control.json").read_text())
-    assert timing["solve_times"]["koopman_mpc"]["median_s"] > 0
+    assert timing["solve_times"]["koopman_mpc_rbf"]["median_s"] > 0
     assert sum(timing["solve_times"]["nmpc"]["hist_counts"]) == 4 * 30
 
 
@@ -87,23 +92,42 @@ def test_rerun_is_byte_identical(control_study: tuple[Path, Path], tmp_path: Pat
     params, data = control_study
     before = _digests(data / "block" / "control", data / "block" / "control_metrics.json")
     out, metrics = tmp_path / "control", tmp_path / "control_metrics.json"
-    result = koop("control", "--params", params, "--data-dir", data, "--out-dir", out,
+    result = koop("control", "-s", "block", "--params", params, "--data-dir", data,
+                  "--out-dir", out,
                   "--metrics", metrics)
     assert result.exit_code == 0, result.output
     assert _digests(out, metrics) == before
 
 
-def test_stale_rbf_set_refused(control_study: tuple[Path, Path], tmp_path: Path) -> None:
+def test_stale_model_refused(control_study: tuple[Path, Path], tmp_path: Path) -> None:
     params, data = control_study
     raw = yaml.safe_load(params.read_text())
-    raw["cluster_rbf"]["block"]["rbf"]["eps"] = 0.9
+    raw["train"]["block"]["rbf"]["ridge"] = 1e-6
     other = write_params(tmp_path / "params.yaml", raw)
-    result = koop("control", "--params", other, "--data-dir", data, "--out-dir",
+    result = koop("control", "-s", "block", "--params", other, "--data-dir", data, "--out-dir",
                   tmp_path / "c", "--metrics", tmp_path / "m.json")
     assert result.exit_code == 2, result.output
-    assert "stale" in result.stderr and "koop cluster-rbf --system block --model rbf" in (
+    assert "stale" in result.stderr and "koop train --system block --model rbf" in (
         result.stderr)
     assert not (tmp_path / "m.json").exists()
+
+
+def test_a_model_without_b_and_an_entry_without_inputs_are_refused(
+        control_study: tuple[Path, Path], tmp_path: Path) -> None:
+    params, data = control_study
+    raw = yaml.safe_load(params.read_text())
+    raw["control"]["block"]["models"] = ["freeze"]
+    result = koop("control", "-s", "block", "--params", write_params(tmp_path / "p.yaml", raw),
+                  "--data-dir", data, "--out-dir", tmp_path / "c", "--metrics",
+                  tmp_path / "m.json")
+    assert result.exit_code == 2, result.output
+    assert "control.block.models: 'freeze' has no input matrix B" in result.stderr
+    del raw["simulate"]["block"]["excitation"]
+    raw["control"]["block"]["models"] = ["rbf"]
+    result = koop("control", "-s", "block", "--params", write_params(tmp_path / "q.yaml", raw),
+                  "--data-dir", data)
+    assert result.exit_code == 2, result.output
+    assert "control.block: simulate.block records no inputs" in result.stderr
 
 
 @pytest.mark.parametrize(
@@ -111,7 +135,8 @@ def test_stale_rbf_set_refused(control_study: tuple[Path, Path], tmp_path: Path)
     [({"horizon": 0}, "control.block.horizon"),
      ({"horizn": 20}, "control.block.horizn"),
      ({"n_inside": 4}, "control.block"),
-     ({"rbf_model": "poly"}, "control.block.rbf_model")],
+     ({"models": ["poly"]}, "control.block.models"),
+     ({"u_max": 3.0}, "control.block.u_max")],
 )
 def test_bad_control_params(control_study: tuple[Path, Path], tmp_path: Path, change: dict,
                             field: str) -> None:
@@ -119,7 +144,8 @@ def test_bad_control_params(control_study: tuple[Path, Path], tmp_path: Path, ch
     raw = yaml.safe_load(params.read_text())
     raw["control"]["block"].update(change)
     bad = write_params(tmp_path / "params.yaml", raw)
-    result = koop("control", "--params", bad, "--data-dir", data, "--out-dir", tmp_path / "c",
+    result = koop("control", "-s", "block", "--params", bad, "--data-dir", data,
+                  "--out-dir", tmp_path / "c",
                   "--metrics", tmp_path / "m.json")
     assert result.exit_code == 2, result.output
     assert "Traceback" not in result.output
@@ -131,7 +157,7 @@ def test_no_control_block_is_a_params_error(control_study: tuple[Path, Path],
     params, data = control_study
     raw = yaml.safe_load(params.read_text())
     del raw["control"]
-    result = koop("control", "--params", write_params(tmp_path / "p.yaml", raw),
+    result = koop("control", "-s", "block", "--params", write_params(tmp_path / "p.yaml", raw),
                   "--data-dir", data)
     assert result.exit_code == 2
     assert "control.block: missing" in result.stderr
@@ -143,7 +169,8 @@ def test_report_shows_the_section(control_study: tuple[Path, Path], tmp_path: Pa
     assert result.exit_code == 0, result.output
     md = (tmp_path / "report.md").read_text()
     assert "Control through contact" in md
-    assert "Koopman MPC (EDMDc, OSQP)" in md and "NMPC (true model, L-BFGS-B)" in md
+    assert "Koopman MPC (rbf, OSQP)" in md and "NMPC (true model, L-BFGS-B)" in md
+    assert "Koopman MPC (dmd, OSQP)" in md
     assert "Wilson" in md
     html = (tmp_path / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 2
@@ -173,3 +200,22 @@ def test_wilson_interval_and_task_draws() -> None:
     assert np.all((np.abs(targets[4:]) >= 1.2 * 0.5) & (np.abs(targets[4:]) <= 1.85 * 0.5))
     assert sorted(np.sign(targets[4:]).tolist()) == [-1, -1, 1, 1]
     assert np.all((starts[:, 0] >= -1.5) & (starts[:, 0] <= 1.5))
+
+
+def test_report_marks_control_stale_after_a_model_is_retrained(
+        control_study: tuple[Path, Path], tmp_path: Path) -> None:
+    params, data = control_study
+    copy = tmp_path / "data"
+    shutil.copytree(data, copy)
+    raw = yaml.safe_load(params.read_text())
+    raw["train"]["block"]["rbf"]["ridge"] = 1e-6
+    other = write_params(tmp_path / "other.yaml", raw)
+    result = koop("train", "-s", "block", "--model", "rbf", "--params", other,
+                  "--data-dir", copy)
+    assert result.exit_code == 0, result.output
+    # the original params again: the model on disk is not the one control planned with
+    result = koop("report", "--params", params, "--data-dir", copy, "--out-dir",
+                  tmp_path / "r")
+    assert result.exit_code == 0, result.output
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "Control results are stale (made with another rbf model" in md

@@ -20,7 +20,7 @@ from koopcli.models.dkn import Dkn, DknConfig  # noqa: E402
 from koopcli.observables import Concat  # noqa: E402
 from koopcli.observables.encoder import EncoderLift  # noqa: E402
 from koopcli.observables.rbf import RbfLift, StateScaling  # noqa: E402
-from tests.deep_helpers import net_from_model  # noqa: E402
+from tests.deep_helpers import friction_block, net_from_model  # noqa: E402
 
 # A fit small enough for a test: seconds on 2 cores.
 TINY = dict(
@@ -36,29 +36,6 @@ TINY = dict(
     lr=3e-3,
     refit=False,
 )
-
-
-def friction_block(n_traj: int, n_steps: int, seed: int, dt: float = 0.02) -> np.ndarray:
-    """RK4 of x'' = -k x - F tanh(v / 0.05) (a block on a spring with smooth friction)."""
-    k, force = 10.0, 2.0
-
-    def rhs(s):
-        return np.stack([s[:, 1], -k * s[:, 0] - force * np.tanh(s[:, 1] / 0.05)], axis=1)
-
-    rng = np.random.default_rng(seed)
-    s = rng.uniform(-2.0, 2.0, size=(n_traj, 2))
-    out = np.empty((n_traj, n_steps, 2))
-    out[:, 0] = s
-    h = dt / 4  # four RK4 substeps per sample
-    for t in range(1, n_steps):
-        for _ in range(4):
-            k1 = rhs(s)
-            k2 = rhs(s + 0.5 * h * k1)
-            k3 = rhs(s + 0.5 * h * k2)
-            k4 = rhs(s + h * k3)
-            s = s + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out[:, t] = s
-    return out
 
 
 @pytest.fixture(scope="module")

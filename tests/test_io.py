@@ -108,7 +108,7 @@ def test_garbage_directory_is_not_a_zarr_group(tmp_path: Path) -> None:
 
 
 def test_chunks_stay_few_for_big_arrays() -> None:
-    rows = store._chunk_rows((1000, 4001, 6), 8)
+    rows = store.rows_per_chunk((1000, 4001, 6), 8)
     assert -(-1000 // rows) <= 8
 
 

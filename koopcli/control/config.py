@@ -1,9 +1,10 @@
-"""``control.<entry>``: the closed-loop control stage of a system with an input (the block).
+"""``control.<entry>``: the closed-loop control stage of a block entry with recorded inputs.
 
-Defaults follow ``benchmarks/control.md`` (cost, horizon, OSQP tolerance, PID grid, NMPC
-settings, task boxes), sized down so the whole stage runs in about a minute on 2 cores:
-40 excitation trajectories instead of 150 (10 held out, not 20), 8 held-out tasks of 2 s
-instead of 10 of 2.5 s, 4 PID training tasks of 2 s instead of 6 of 2.5 s.
+The Koopman models are the study's own, trained on the entry's excitation
+(``simulate.<entry>.excitation``); the control interval is their model step. Defaults
+follow ``benchmarks/control.md`` (cost, horizon, OSQP tolerance, PID grid, NMPC settings,
+task boxes), sized down so the whole stage runs in about a minute on 2 cores: 8 held-out
+tasks of 2 s instead of 10 of 2.5 s, 4 PID training tasks of 2 s instead of 6 of 2.5 s.
 """
 
 from __future__ import annotations
@@ -16,24 +17,15 @@ class ControlConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    # -- excitation data for EDMDc ----------------------------------------------------------
-    dt: float = Field(0.01, gt=0, description="control interval (zero-order hold), s")
-    n_train: int = Field(40, ge=2, description="random-excitation training trajectories")
-    n_val: int = Field(10, ge=1, description="held-out excitation trajectories for the "
-                       "open-loop prediction error")
-    train_duration: float = Field(3.0, gt=0, description="length of each excitation "
-                                  "trajectory, s")
+    # -- the lifted models ---------------------------------------------------------------------
+    models: tuple[str, ...] = Field(
+        ("rbf",), min_length=1,
+        description="models of the entry that Koopman MPC plans with, one controller each: "
+        "data/<entry>/models/<name>.zarr (member 0), trained by the train stage on the "
+        "entry's recorded inputs, so each has a B (EDMDc, or a deep model's learned B)")
     u_max: float = Field(2.0, gt=0, description="input bound |u| <= u_max * F_brk, as a "
-                         "multiple of the breakaway force (-); also the excitation range")
-    hold_range: tuple[float, float] = Field(
-        (0.05, 0.5), description="excitation level hold time drawn in [low, high], s")
-    p_zero: float = Field(0.2, ge=0, le=1, description="probability an excitation level "
-                          "is 0 N (-)")
-    # -- the lifted model ---------------------------------------------------------------------
-    rbf_model: str = Field("rbf", min_length=1, description="block rbf model whose set "
-                           "data/<entry>/rbf/<name>.zarr (member 0) is lifted with: "
-                           "[x, 1, RBF]")
-    ridge: float = Field(1e-8, ge=0, description="relative ridge of the EDMDc fit (-)")
+                         "multiple of the breakaway force (-); at most the excitation bound "
+                         "the models learned from")
     # -- the MPC cost (shared by Koopman MPC and NMPC) ---------------------------------------
     horizon: int = Field(30, ge=1, le=500, description="prediction horizon, control "
                          "intervals (30 x 0.01 s = 0.3 s)")
@@ -83,12 +75,12 @@ class ControlConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> ControlConfig:
-        for name in ("hold_range", "start_position", "start_velocity", "target_outside"):
+        for name in ("start_position", "start_velocity", "target_outside"):
             low, high = getattr(self, name)
             if not low <= high:
                 raise ValueError(f"{name}=({low}, {high}) must have low <= high")
-        if self.hold_range[0] <= 0:
-            raise ValueError(f"hold_range={self.hold_range} must be positive, s")
+        if len(set(self.models)) != len(self.models):
+            raise ValueError(f"models={list(self.models)} lists a model twice")
         if self.target_outside[0] <= 1:
             raise ValueError(f"target_outside={self.target_outside} must lie beyond the band "
                              "(low > 1)")
@@ -98,7 +90,4 @@ class ControlConfig(BaseModel):
         if self.horizon % self.nmpc_move_block:
             raise ValueError(f"nmpc_move_block={self.nmpc_move_block} must divide "
                              f"horizon={self.horizon}")
-        if self.run_duration < 2 * self.dt or self.train_duration < 2 * self.dt:
-            raise ValueError("run_duration and train_duration must hold at least 2 intervals "
-                             f"of dt={self.dt} s")
         return self

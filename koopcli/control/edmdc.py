@@ -2,10 +2,10 @@
 
 ``[K B]`` minimises ``sum ||z_{t+1} - K z_t - B u_t||^2`` plus the relative ridge of
 :func:`koopcli.models.linear_fit.solve_koopman`, which solves it on the stacked regressor
-``[z_t; u_t]`` (the Jacobi scaling makes ``ridge`` independent of the units of ``u``). The
-lift is any fitted :class:`~koopcli.observables.Lift` that starts with the state (as
-:func:`koopcli.observables.state_lift` builds), so ``C = [I 0]`` is exact. Not registered in
-``MODELS``: the study's models are autonomous.
+``[z_t; u_t]`` (the Jacobi scaling makes ``ridge`` independent of the units of ``u``): the
+train stage's EDMD with inputs. The lift is any fitted :class:`~koopcli.observables.Lift`
+that starts with the state (as :func:`koopcli.observables.state_lift` builds), so
+``C = [I 0]`` is exact.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from koopcli.models.base import state_output_map
-from koopcli.models.linear_fit import solve_koopman
+from koopcli.models.base import LinearKoopman, TrainingSet
+from koopcli.models.linear_fit import fit_edmd
 from koopcli.observables import Lift, Tree, lift_from_arrays
 
 
@@ -84,29 +84,19 @@ class ControlledKoopman:
         )
 
 
-def accumulate_gram_input(
-    lift: Lift, x: np.ndarray, u: np.ndarray, max_pairs: int = 50_000
-) -> tuple[np.ndarray, np.ndarray]:
-    """``G = Psi^T Psi`` (n+m, n+m) and ``A = Psi^T Z'`` (n+m, n) over every pair, with
-    ``Psi = [z_t, u_t]`` rows. ``x`` (n_traj, n_steps, n_state), ``u`` (n_traj, n_steps - 1,
-    n_input); chunks of whole trajectories keep memory at about ``max_pairs`` lifted rows."""
-    n, m = lift.n_out, u.shape[-1]
-    G = np.zeros((n + m, n + m))
-    A = np.zeros((n + m, n))
-    per_traj = max(1, max_pairs // max(1, x.shape[1] - 1))
-    for start in range(0, x.shape[0], per_traj):
-        xs, us = x[start : start + per_traj], u[start : start + per_traj]
-        z = lift.transform(xs)
-        psi = np.concatenate([z[:, :-1], us], axis=-1).reshape(-1, n + m)
-        nxt = z[:, 1:].reshape(-1, n)
-        G += psi.T @ psi
-        A += psi.T @ nxt
-    return G, A
+def from_linear(model: LinearKoopman) -> ControlledKoopman:
+    """The controlled model of a fitted :class:`LinearKoopman` with ``B`` (EDMDc in the
+    train stage, or a deep model's learned ``B``)."""
+    if model.B is None:
+        raise ValueError("the model has no input matrix B (it was fitted without inputs)")
+    return ControlledKoopman(np.ascontiguousarray(model.K), np.ascontiguousarray(model.B),
+                             model.C, model.lift)
 
 
 def fit_edmdc(lift: Lift, x: np.ndarray, u: np.ndarray, ridge: float) -> ControlledKoopman:
     """EDMDc on ``lift`` over the pairs of trajectories ``x`` (n_traj, n_steps, n_state)
-    driven by ``u`` (n_traj, n_steps - 1) or (n_traj, n_steps - 1, n_input).
+    driven by ``u`` (n_traj, n_steps - 1) or (n_traj, n_steps - 1, n_input): the study's
+    own fit (:func:`koopcli.models.linear_fit.fit_edmd` with inputs).
 
     ``ridge`` is relative (see :func:`solve_koopman`); 0 gives minimum-norm least squares.
     """
@@ -121,12 +111,4 @@ def fit_edmdc(lift: Lift, x: np.ndarray, u: np.ndarray, ridge: float) -> Control
         )
     if x.shape[1] < 2:
         raise ValueError("the trajectories hold no consecutive pairs")
-    G, A = accumulate_gram_input(lift, x, u)
-    KB = solve_koopman(G, A, ridge)
-    n = lift.n_out
-    return ControlledKoopman(
-        K=np.ascontiguousarray(KB[:, :n]),
-        B=np.ascontiguousarray(KB[:, n:]),
-        C=state_output_map(x.shape[-1], n),
-        lift=lift,
-    )
+    return from_linear(fit_edmd(lift, TrainingSet.full(x, u), ridge))

@@ -36,6 +36,7 @@ from koopcli.observables import lift_from_arrays
 from koopcli.observables.rbf import RbfLift
 from koopcli.params import fingerprint as fingerprint_of
 from koopcli.systems import System, get_system
+from koopcli.systems.excitation import strided_inputs
 
 INDEX_KEYS = ("task_end", "eval_end", "first_two_point")
 """Per-trajectory arrays that hold sample indices (divided by the stride with the data)."""
@@ -115,12 +116,14 @@ def _window_length(per_trajectory: dict[str, np.ndarray], n_traj: int, n_steps: 
 
 @dataclass(frozen=True)
 class Split:
-    """One split of a trajectory set; ``x`` is (n_traj, n_steps, n_state)."""
+    """One split of a trajectory set; ``x`` is (n_traj, n_steps, n_state), ``u`` the
+    inputs (n_traj, n_steps - 1, n_input) when the set records them."""
 
     t: np.ndarray
     x: np.ndarray
     per_sample: dict[str, np.ndarray] = field(default_factory=dict)
     per_trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+    u: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -128,12 +131,14 @@ class Split:
         return tuple(int(n) for n in self.x.shape)  # type: ignore[return-value]
 
     def strided(self, stride: int) -> Split:
-        """Every ``stride``-th sample (model step = stride * dt)."""
+        """Every ``stride``-th sample (model step = stride * dt), and the input of each
+        model step (``ValueError`` if one changes inside a step)."""
         return Split(
             t=self.t[::stride],
             x=self.x[:, ::stride],
             per_sample={k: v[:, ::stride] for k, v in self.per_sample.items()},
             per_trajectory=_strided_per_trajectory(self.per_trajectory, stride),
+            u=None if self.u is None else strided_inputs(self.u, stride),
         )
 
     def length(self) -> np.ndarray:
@@ -154,6 +159,7 @@ class LazySplit:
     x: Any
     per_sample: dict[str, Any] = field(default_factory=dict)
     per_trajectory: dict[str, np.ndarray] = field(default_factory=dict)
+    u: Any = None
     stride: int = 1
 
     @property
@@ -161,13 +167,19 @@ class LazySplit:
         """(n_traj, n_steps, n_state) on the stride."""
         return int(self.x.shape[0]), int(self.t.shape[0]), int(self.x.shape[2])
 
+    @property
+    def n_input(self) -> int:
+        return 0 if self.u is None else int(self.u.shape[2])
+
     def strided(self, stride: int) -> LazySplit:
-        """Every ``stride``-th sample, as :meth:`Split.strided`."""
+        """Every ``stride``-th sample, as :meth:`Split.strided` (inputs are put on the
+        step, and checked, block by block as they are read)."""
         return LazySplit(
             t=self.t[::stride],
             x=self.x,
             per_sample=self.per_sample,
             per_trajectory=_strided_per_trajectory(self.per_trajectory, stride),
+            u=self.u,
             stride=self.stride * stride,
         )
 
@@ -182,9 +194,29 @@ class LazySplit:
         for lo in range(0, self.x.shape[0], rows):
             yield np.asarray(self.x[lo:lo + rows])[:, ::self.stride]
 
+    def input_blocks(self) -> Iterator[np.ndarray]:
+        """``u`` on the model step in the row blocks of :meth:`blocks` (the set must
+        record inputs)."""
+        rows = int(self.x.chunks[0])
+        for lo in range(0, self.u.shape[0], rows):
+            yield strided_inputs(np.asarray(self.u[lo:lo + rows]), self.stride)
+
+    def read_rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """States (len(idx), n_steps, n_state) on the stride and inputs of the trajectories
+        ``idx``: only the zarr chunks holding them are read."""
+        idx = np.asarray(idx, dtype=np.int64)
+        x = np.asarray(self.x.get_orthogonal_selection((idx, slice(None), slice(None))))
+        u = None if self.u is None else strided_inputs(np.asarray(
+            self.u.get_orthogonal_selection((idx, slice(None), slice(None)))), self.stride)
+        return x[:, ::self.stride], u
+
     def training_set(self) -> ChunkedTrainingSet:
         """The task windows as a training set read chunk by chunk (no focus mask)."""
-        return ChunkedTrainingSet(self.blocks, self.length(), self.shape[2])
+        return ChunkedTrainingSet(
+            self.blocks, self.length(), self.shape[2],
+            input_blocks=self.input_blocks if self.u is not None else None,
+            n_input=self.n_input, read_rows=self.read_rows,
+        )
 
 
 @dataclass(frozen=True)
@@ -256,9 +288,16 @@ def write_trajectories(path: Path, train: Split, val: Split, attrs: dict[str, An
     ``x`` and ``t`` must be finite; per-sample and per-trajectory arrays may hold NaN (the
     insertion depth of a drop without a two-point contact).
     """
+    if (train.u is None) != (val.u is None):
+        raise ValueError("train and val must both record inputs u, or neither")
+    if train.u is not None and "input_names" not in attrs:
+        raise ValueError("a trajectory set with inputs u needs attrs input_names (and "
+                         "input_units)")
     with open_writer(path, "trajectories") as writer:
         for name, split in (("train", train), ("val", val)):
             writer.put_tree({"t": split.t, "x": split.x}, prefix=f"{name}/")
+            if split.u is not None:
+                writer.put(f"{name}/u", split.u)
             writer.put_tree({**split.per_sample, **split.per_trajectory}, prefix=f"{name}/",
                             finite=False)
         writer.attrs.update(trajectory_attrs(attrs, train.per_sample, train.per_trajectory))
@@ -280,6 +319,7 @@ def read_trajectories(path: Path, entry: str, lazy: bool = False) -> TrajectoryS
     art.attr("dt", (int, float))
     art.attr("params", dict)
     art.attr("fingerprint", str)
+    n_input = len(art.attr("input_names", list)) if "input_names" in art.attrs else 0
     splits: dict[str, Split | LazySplit] = {}
     for name in ("train", "val"):
         t = art.array(f"{name}/t", ndim=1, dtype_kind="f", finite=True)
@@ -298,13 +338,20 @@ def read_trajectories(path: Path, entry: str, lazy: bool = False) -> TrajectoryS
             }
         if x.shape[1] != t.shape[0] or x.shape[2] != n_state:
             raise art.corrupt(f"{name}/x has shape {x.shape}, t has {t.shape[0]} steps")
+        u = None
+        if n_input:
+            u = (art.verified(f"{name}/u", finite=True) if lazy
+                 else art.array(f"{name}/u", ndim=3, dtype_kind="f", finite=True))
+            if tuple(u.shape) != (x.shape[0], x.shape[1] - 1, n_input):
+                raise art.corrupt(f"{name}/u has shape {tuple(u.shape)}, expected "
+                                  f"({x.shape[0]}, {x.shape[1] - 1}, {n_input})")
         per_traj = {
             k: art.array(f"{name}/{k}", ndim=1) for k in art.attr("per_trajectory", list)
         }
         for key, value in {**per_sample, **per_traj}.items():
             if tuple(value.shape) != tuple(x.shape[: value.ndim]):
                 raise art.corrupt(f"{name}/{key} has shape {value.shape}, x has {x.shape}")
-        splits[name] = (LazySplit if lazy else Split)(t, x, per_sample, per_traj)
+        splits[name] = (LazySplit if lazy else Split)(t, x, per_sample, per_traj, u)
     return TrajectorySet(path, splits["train"], splits["val"], art.attrs,
                          _content_fingerprint(art))
 

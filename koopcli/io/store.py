@@ -167,7 +167,9 @@ def output_lock(path: str | Path) -> Iterator[None]:
 # --- writing ------------------------------------------------------------------------
 
 
-def _chunk_rows(shape: tuple[int, ...], itemsize: int) -> int:
+def rows_per_chunk(shape: tuple[int, ...], itemsize: int) -> int:
+    """Rows of an array of ``shape`` per zarr chunk: at most ``shape[0]`` and at most
+    ``CHUNK_BYTES`` per chunk (at least one row)."""
     if not shape:
         return 1
     row_bytes = max(1, math.prod(shape[1:]) * itemsize)
@@ -248,7 +250,7 @@ class GroupWriter:
         """
         dtype = np.dtype(dtype)
         shape = tuple(int(n) for n in shape)
-        rows = chunk_rows or _chunk_rows(shape, dtype.itemsize)
+        rows = chunk_rows or rows_per_chunk(shape, dtype.itemsize)
         chunks = (rows, *(max(1, n) for n in shape[1:])) if shape else ()
         parent, _, leaf = name.rpartition("/")
         group = self._root.require_group(parent) if parent else self._root

@@ -50,15 +50,28 @@ class TrainingSet:
     x: np.ndarray
     length: np.ndarray
     focus: np.ndarray | None = None
+    u: np.ndarray | None = None
+    """Inputs (n_traj, n_steps - 1, n_input), ``u[i, t]`` acting from sample ``t`` to
+    ``t + 1``; ``None`` for an autonomous system."""
 
     @classmethod
-    def full(cls, x: np.ndarray) -> TrainingSet:
+    def full(cls, x: np.ndarray, u: np.ndarray | None = None) -> TrainingSet:
         x = np.asarray(x, dtype=np.float64)
-        return cls(x, np.full(x.shape[0], x.shape[1], dtype=np.int64))
+        return cls(x, np.full(x.shape[0], x.shape[1], dtype=np.int64),
+                   u=None if u is None else np.asarray(u, dtype=np.float64))
 
     @property
     def n_state(self) -> int:
         return int(self.x.shape[-1])
+
+    @property
+    def n_input(self) -> int:
+        return 0 if self.u is None else int(self.u.shape[-1])
+
+    def rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """States (len(idx), n_steps, n_state) and inputs of trajectories ``idx``."""
+        idx = np.asarray(idx, dtype=np.int64)
+        return self.x[idx], None if self.u is None else self.u[idx]
 
     def sample_mask(self) -> np.ndarray:
         """(n_traj, n_steps) bool: samples inside the task window."""
@@ -98,6 +111,14 @@ class TrainingSet:
         for rows in self.trajectory_chunks(max_pairs):
             yield [self.x[i, : self.length[i]] for i in rows]
 
+    def input_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
+        """The inputs ``u[i, :length[i] - 1]`` of the windows of :meth:`window_chunks`, in
+        the same groups (one input per pair). Needs ``u``."""
+        if self.u is None:
+            raise ValueError("the training set has no inputs")
+        for rows in self.trajectory_chunks(max_pairs):
+            yield [self.u[i, : self.length[i] - 1] for i in rows]
+
     def pair_chunks(self, max_pairs: int = 200_000) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """Consecutive pairs ``(x_t, x_{t+1})`` inside the task windows, in chunks of whole
         trajectories of about ``max_pairs`` pairs."""
@@ -126,9 +147,51 @@ class ChunkedTrainingSet:
     length: np.ndarray
     n_state: int
     focus: None = None
+    input_blocks: Callable[[], Iterable[np.ndarray]] | None = None
+    """Row blocks of the inputs (n_rows, n_steps - 1, n_input) matching ``blocks``, or
+    ``None`` for an autonomous system."""
+    n_input: int = 0
+    read_rows: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]] | None = None
+    """``read_rows(idx)``: states (len(idx), n_steps, n_state) on the model's step and
+    inputs of the trajectories ``idx`` (sorted, unique), read from disk chunk by chunk."""
+
+    @property
+    def u(self) -> None:
+        """Inputs are never held in memory here (see :meth:`input_chunks`)."""
+        return None
 
     def n_pairs(self) -> int:
         return int(np.maximum(self.length - 1, 0).sum())
+
+    def rows(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """States and inputs of trajectories ``idx`` (any order), through ``read_rows``."""
+        if self.read_rows is None:
+            raise ValueError("this chunked training set cannot read single trajectories")
+        idx = np.asarray(idx, dtype=np.int64)
+        order, inverse = np.unique(idx, return_inverse=True)
+        x, u = self.read_rows(order)
+        return x[inverse], None if u is None else u[inverse]
+
+    def input_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
+        """Inputs of the windows of :meth:`window_chunks`, in the same groups."""
+        if self.input_blocks is None:
+            raise ValueError("the training set has no inputs")
+        windows: list[np.ndarray] = []
+        count = 0
+        i = 0
+        for block in self.input_blocks():
+            for row in block:
+                n = int(self.length[i])
+                i += 1
+                if n < 2:
+                    continue
+                windows.append(np.array(row[: n - 1]))
+                count += n - 1
+                if count >= max_pairs:
+                    yield windows
+                    windows, count = [], 0
+        if windows:
+            yield windows
 
     def window_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
         """Task windows of the trajectories with a pair, in groups that close once they
@@ -186,9 +249,19 @@ class FittedModel(ABC):
         """Lifted dimension of a linear model; ``None`` for other predictors."""
         return None
 
+    @property
+    def n_input(self) -> int:
+        """Inputs the model takes (0: it predicts from the initial state alone)."""
+        return 0
+
     @abstractmethod
-    def rollout(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
-        """Predicted states from ``x0`` (n_traj, n_state): (n_traj, n_steps + 1, n_state)."""
+    def rollout(self, x0: np.ndarray, n_steps: int, u: np.ndarray | None = None
+                ) -> np.ndarray:
+        """Predicted states from ``x0`` (n_traj, n_state): (n_traj, n_steps + 1, n_state).
+
+        ``u`` (n_traj, >= n_steps, n_input): the inputs of each step, for a model with
+        ``n_input > 0``; a model without inputs ignores them (a yardstick that does not
+        know the input)."""
 
     @abstractmethod
     def to_arrays(self) -> Tree: ...
@@ -210,13 +283,18 @@ class FittedModel(ABC):
 
 
 class LinearKoopman(FittedModel):
-    """``z_{t+1} = K z_t``, ``x_t = C z_t``, ``z_0 = lift(x_0)``: every Koopman model here."""
+    """``z_{t+1} = K z_t + B u_t``, ``x_t = C z_t``, ``z_0 = lift(x_0)``: every Koopman model
+    here; ``B`` (n_lift, n_input) is ``None`` for an autonomous model (EDMDc otherwise)."""
 
     kind: ClassVar[str] = "linear"
 
-    def __init__(self, K: np.ndarray, C: np.ndarray, lift: Lift) -> None:
+    def __init__(self, K: np.ndarray, C: np.ndarray, lift: Lift,
+                 B: np.ndarray | None = None) -> None:
         self.K = np.asarray(K, dtype=np.float64)
         self.C = np.asarray(C, dtype=np.float64)
+        self.B = None if B is None else np.asarray(B, dtype=np.float64)
+        if self.B is not None and (self.B.ndim != 2 or self.B.shape[0] != self.K.shape[0]):
+            raise ValueError(f"B shape {self.B.shape} does not match K shape {self.K.shape}")
         if self.K.ndim != 2 or self.K.shape[0] != self.K.shape[1]:
             raise ValueError(f"K must be square, got shape {self.K.shape}")
         if self.C.ndim != 2 or self.C.shape[1] != self.K.shape[0]:
@@ -236,18 +314,48 @@ class LinearKoopman(FittedModel):
     def n_lift(self) -> int:
         return int(self.K.shape[0])
 
-    def rollout_lifted(self, z0: np.ndarray, n_steps: int) -> np.ndarray:
-        """Propagate lifted states ``z0`` (n_traj, n_lift): (n_traj, n_steps + 1, n_lift)."""
+    @property
+    def n_input(self) -> int:
+        return 0 if self.B is None else int(self.B.shape[1])
+
+    def input_steps(self, u: np.ndarray | None, n_traj: int, n_steps: int
+                    ) -> np.ndarray | None:
+        """``u`` checked for ``n_steps`` steps: (n_traj, n_steps, n_input), or ``None`` for
+        an autonomous model. Raises ``ValueError`` when a model with inputs gets none."""
+        if self.B is None:
+            return None
+        if u is None:
+            raise ValueError(f"the model takes {self.n_input} input(s); give u for each step")
+        u = np.asarray(u, dtype=np.float64)
+        if u.ndim == 2:
+            u = u[None]
+        if u.ndim != 3 or u.shape[0] != n_traj or u.shape[1] < n_steps \
+                or u.shape[2] != self.n_input:
+            raise ValueError(f"u has shape {u.shape}; need ({n_traj}, >= {n_steps}, "
+                             f"{self.n_input})")
+        return u[:, :n_steps]
+
+    def rollout_lifted(self, z0: np.ndarray, n_steps: int, u: np.ndarray | None = None
+                       ) -> np.ndarray:
+        """Propagate lifted states ``z0`` (n_traj, n_lift) under inputs ``u`` (n_traj,
+        >= n_steps, n_input) when the model has ``B``: (n_traj, n_steps + 1, n_lift)."""
+        u = self.input_steps(u, z0.shape[0], n_steps)
         z = np.empty((z0.shape[0], n_steps + 1, self.n_lift))
         z[:, 0] = z0
         Kt = self.K.T
         with np.errstate(over="ignore", invalid="ignore"):
-            for t in range(n_steps):
-                z[:, t + 1] = z[:, t] @ Kt
+            if u is None:
+                for t in range(n_steps):
+                    z[:, t + 1] = z[:, t] @ Kt
+            else:
+                Bu = u @ self.B.T
+                for t in range(n_steps):
+                    z[:, t + 1] = z[:, t] @ Kt + Bu[:, t]
         return z
 
-    def rollout(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
-        z = self.rollout_lifted(self.lift.transform(np.atleast_2d(x0)), n_steps)
+    def rollout(self, x0: np.ndarray, n_steps: int, u: np.ndarray | None = None
+                ) -> np.ndarray:
+        z = self.rollout_lifted(self.lift.transform(np.atleast_2d(x0)), n_steps, u)
         with np.errstate(over="ignore", invalid="ignore"):
             return z @ self.C.T
 
@@ -255,7 +363,10 @@ class LinearKoopman(FittedModel):
         return np.linalg.eigvals(self.K)
 
     def to_arrays(self) -> Tree:
-        return {"K": self.K, "C": self.C, "lift": self.lift.to_arrays()}
+        arrays: Tree = {"K": self.K, "C": self.C, "lift": self.lift.to_arrays()}
+        if self.B is not None:
+            arrays["B"] = self.B
+        return arrays
 
     def attrs(self) -> dict[str, Any]:
         return {"lift": self.lift.describe()}
@@ -263,7 +374,9 @@ class LinearKoopman(FittedModel):
     @classmethod
     def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> LinearKoopman:
         lift = lift_from_arrays(arrays.get("lift", {}), attrs["lift"])
-        return cls(np.asarray(arrays["K"]), np.asarray(arrays["C"]), lift)
+        B = arrays.get("B")
+        return cls(np.asarray(arrays["K"]), np.asarray(arrays["C"]), lift,
+                   None if B is None else np.asarray(B))
 
 
 @dataclass

@@ -13,8 +13,9 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from koopcli.models.base import Estimator, FitContext, FitResult, ModelConfig, TrainingSet
+from koopcli.models.base import Estimator, FitContext, FitResult, ModelConfig
 from koopcli.models.deep_config import DeepKoopmanConfig
+from koopcli.models.linear_fit import TrainingData
 
 
 class CombinedConfig(DeepKoopmanConfig):
@@ -29,7 +30,7 @@ class Combined(Estimator):
     Config: ClassVar[type[ModelConfig]] = CombinedConfig
     config: CombinedConfig
 
-    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+    def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         if context.rbf is None:
             raise ValueError("the combined model needs its RBF set from cluster-rbf")
         from koopcli.models.deep_fit import fit_deep_koopman

@@ -7,9 +7,9 @@ and budget defaults are sized so one fit takes a few minutes on a 2-core CPU.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_serializer, model_validator
 
 from koopcli.models.base import ModelConfig
 from koopcli.models.linear_fit import check_ridge
@@ -86,11 +86,25 @@ class DeepKoopmanConfig(ModelConfig):
     precision: Literal["float32", "float64"] = Field(
         "float32", description="training precision; the fitted model is always float64"
     )
+    stream_from_zarr: bool = Field(
+        False,
+        description="train from the zarr store chunk by chunk, memory bounded by the "
+        "windows drawn per epoch rather than by the data set (the same model bit for bit)",
+    )
     divergence_factor: float = Field(
         1e4,
         gt=1,
         description="a batch loss above this times the first batch loss counts as diverged",
     )
+
+    @model_serializer(mode="wrap")
+    def _route_left_out(self, handler: Any) -> dict[str, Any]:
+        # the in-memory route dumps (and fingerprints) as before the zarr route existed;
+        # both give the same model
+        out = handler(self)
+        if out.get("stream_from_zarr") is False:
+            out.pop("stream_from_zarr")
+        return out
 
     @field_validator("refit_ridge")
     @classmethod

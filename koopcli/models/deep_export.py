@@ -1,17 +1,19 @@
 """Export of a trained net to float64 numpy arrays: the fitted :class:`LinearKoopman`.
 
-The exported model evaluates without torch; ``K`` is optionally refitted by least
-squares on the exported lift, then its spectrum clipped, then mapped to state units.
+The exported model evaluates without torch; ``K`` (with ``B`` when the data carry inputs:
+EDMDc) is optionally refitted by least squares on the exported lift, then the spectrum of
+``K`` clipped, then mapped to state units.
 """
 
 from __future__ import annotations
 
+import numpy as np
 from torch import nn
 
-from koopcli.models.base import LinearKoopman, TrainingSet, state_output_map
+from koopcli.models.base import LinearKoopman, state_output_map
 from koopcli.models.deep_config import DeepKoopmanConfig
 from koopcli.models.deep_net import DeepKoopmanNet
-from koopcli.models.linear_fit import accumulate_gram, solve_koopman
+from koopcli.models.linear_fit import TrainingData, accumulate_gram, solve_koopman
 from koopcli.models.spectral import (
     clip_spectral_radius,
     scaled_to_state_units,
@@ -36,24 +38,37 @@ def numpy_encoder(net: DeepKoopmanNet, activation: str, scaling: StateScaling) -
 
 def export_model(
     net: DeepKoopmanNet,
-    train: TrainingSet,
+    train: TrainingData,
     scaling: StateScaling,
     rbf: RbfLift | None,
     cfg: DeepKoopmanConfig,
 ) -> tuple[LinearKoopman, dict[str, float]]:
-    """Float64 arrays of the trained ``net`` (K optionally refitted, then clipped)."""
+    """Float64 arrays of the trained ``net`` (K optionally refitted, then clipped).
+
+    ``train`` (in memory or read chunk by chunk) gives the refit's pairs. A net with inputs
+    exports ``B`` (n_lift, n_input) in state units: refitted with ``K`` (EDMDc), or the
+    learned ``T B_s`` (``T = diag(std, 1, ..)``); the spectral bound acts on ``K`` only.
+    """
     encoder = numpy_encoder(net, cfg.activation, scaling)
     lift = state_lift(train.n_state, encoder, *([rbf] if rbf is not None else []))
     K_s = net.K.weight.detach().double().cpu().numpy()
+    n = K_s.shape[0]
+    B = None
+    if net.n_input:
+        t = np.ones(n)
+        t[: scaling.std.size] = scaling.std
+        B = net.B.weight.detach().double().cpu().numpy() * t[:, None]
     info = {"spectral_radius_trained": spectral_radius(K_s)}
     if cfg.refit:
         G, A, _ = accumulate_gram(lift, train)
-        K = solve_koopman(G, A, cfg.refit_ridge)
-        K_s = state_units_to_scaled(K, scaling.std)
+        M = solve_koopman(G, A, cfg.refit_ridge)
+        K_s = state_units_to_scaled(M[:, :n], scaling.std)
+        if net.n_input:
+            B = M[:, n:]
         info["spectral_radius_refit"] = spectral_radius(K_s)
     if cfg.spectral_radius_max is not None:
         K_s = clip_spectral_radius(K_s, cfg.spectral_radius_max)
     K = scaled_to_state_units(K_s, scaling.std)
     info["spectral_radius"] = spectral_radius(K)
     C = state_output_map(train.n_state, K.shape[0])
-    return LinearKoopman(K, C, lift), info
+    return LinearKoopman(K, C, lift, B), info

@@ -12,20 +12,21 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 
 import numpy as np
 import torch
 
 from koopcli.errors import ParamsError
-from koopcli.models.base import FitContext, FitResult, TrainingSet
+from koopcli.models.base import FitContext, FitResult, LinearKoopman
 from koopcli.models.deep_checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
 from koopcli.models.deep_config import DeepKoopmanConfig
 from koopcli.models.deep_export import export_model
 from koopcli.models.deep_loss import LossWeights
 from koopcli.models.deep_net import DeepKoopmanNet
+from koopcli.models.deep_source import Layout, Trajectories, split_data
 from koopcli.models.deep_trainer import Trainer
-from koopcli.observables.rbf import StateScaling
+from koopcli.models.linear_fit import TrainingData
 
 _PROGRESS_KEYS = (
     "train_loss",
@@ -63,26 +64,45 @@ def _split(n_traj: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.
     return np.sort(perm[n_val:]), np.sort(perm[:n_val])
 
 
+def val_rollout_nrmse(
+    model: LinearKoopman, groups: Iterable[Trajectories], std: np.ndarray
+) -> float:
+    """RMSE of the float64 model's rollouts of the validation trajectories from their first
+    states (under their inputs) over their task windows, in units of the training ``std``;
+    accumulated over ``groups`` of trajectories (one group: the one-shot value)."""
+    sq_sum, count = 0.0, 0
+    for x, u, length in groups:
+        pred = model.rollout(x[:, 0], x.shape[1] - 1, u)
+        mask = (np.arange(x.shape[1])[None, :] < length[:, None])[..., None]
+        with np.errstate(over="ignore", invalid="ignore"):
+            sq = np.where(mask, ((pred - x) / std) ** 2, 0.0)
+            sq_sum = sq_sum + sq.sum()
+        count += int(mask.sum()) * x.shape[2]
+    err = np.sqrt(sq_sum / count) if count else math.inf
+    return float(err) if np.isfinite(err) else math.inf
+
+
 def fit_deep_koopman(
-    data: TrainingSet,
+    data: TrainingData,
     context: FitContext,
     config: DeepKoopmanConfig,
     family: str,
     uses_rbf: bool,
     gamma_rbf: float = 0.0,
 ) -> FitResult:
-    """Train the encoder and ``K`` on eq. (4) and export a float64 :class:`LinearKoopman`.
+    """Train the encoder and ``K`` (and ``B`` when ``data`` carry inputs) on eq. (4) and
+    export a float64 :class:`LinearKoopman`.
 
     ``data`` holds trajectories already strided (one model step per sample) and their task
-    windows; training windows lie inside them. The RBF block (``context.rbf``) is used when
-    ``uses_rbf``. With ``context.workdir`` set, every epoch is checkpointed there and a
-    rerun with the same ``context.fingerprint`` resumes from the last finished epoch.
+    windows; training windows lie inside them. In memory (:class:`TrainingSet`) the train
+    part sits on the device; a :class:`ChunkedTrainingSet` is read a group of trajectories
+    at a time (memory of the windows drawn per epoch) and trains the same net bit for bit.
+    The RBF block (``context.rbf``) is used when ``uses_rbf``. With ``context.workdir``
+    set, every epoch is checkpointed there and a rerun with the same
+    ``context.fingerprint`` resumes from the last finished epoch.
     """
     cfg = config
-    x_all = np.asarray(data.x, dtype=np.float64)
-    if x_all.ndim != 3:
-        raise ValueError(f"trajectories must be (n_traj, n_steps, n_state), got {x_all.shape}")
-    n_traj, n_steps, n_state = x_all.shape
+    n_traj, n_state, n_input = int(data.length.shape[0]), int(data.n_state), int(data.n_input)
     where = context.params_path or f"train.<system>.{family}"
     if int(data.length.max()) < cfg.k + 1:
         raise ParamsError(
@@ -98,15 +118,15 @@ def fit_deep_koopman(
             f"got {n_traj} (set {where}.val_fraction=0)"
         )
     train_idx, val_idx = _split(n_traj, cfg.val_fraction, context.seed)
-    part = lambda idx: TrainingSet(x_all[idx], data.length[idx])  # noqa: E731
-    train, val = part(train_idx), part(val_idx)
-    scaling = StateScaling.fit(train.samples())
+    parts = split_data(data, train_idx, val_idx, cfg.windows_per_epoch * (cfg.k + 1))
+    scaling, n_steps = parts.scaling, parts.n_steps
     dtype = torch.float32 if cfg.precision == "float32" else torch.float64
     structure = {
         "family": family,
         "n_traj": n_traj,
         "n_steps": n_steps,
         "n_state": n_state,
+        "n_input": n_input,
         "n_observables": cfg.n_observables,
         "hidden_widths": list(cfg.hidden_widths),
         "n_rbf": rbf.n_rbf if rbf is not None else 0,
@@ -117,11 +137,14 @@ def fit_deep_koopman(
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(context.seed)
             net = DeepKoopmanNet(
-                n_state, cfg.n_observables, cfg.hidden_widths, cfg.activation, scaling, rbf
+                n_state, cfg.n_observables, cfg.hidden_widths, cfg.activation, scaling, rbf,
+                n_input=n_input,
             )
         net = net.to(device=torch.device(context.device), dtype=dtype)
         weights = LossWeights(cfg.gamma_y, cfg.gamma_g, gamma_rbf, cfg.gamma_d)
-        trainer = Trainer(cfg, net, weights, family, context.seed, train, val, rbf, where)
+        layout = Layout(cfg.k, rbf, dtype, torch.device(context.device))
+        trainer = Trainer(cfg, net, weights, family, context.seed,
+                          parts.windows("train", layout), parts.windows("val", layout), where)
         payload = load_checkpoint(ckpt, context.fingerprint, structure) if ckpt else None
         if payload is not None:
             trainer.restore(payload)
@@ -137,15 +160,11 @@ def fit_deep_koopman(
         state = trainer.state
         if state.best_state is not None:
             net.load_state_dict(state.best_state)
-        model, export_info = export_model(net, train, scaling, rbf, cfg)
+        model, export_info = export_model(net, parts.train, scaling, rbf, cfg)
     if len(val_idx):
-        # the exported float64 model's rollout on the held-out trajectories' windows
-        pred = model.rollout(val.x[:, 0], n_steps - 1)
-        mask = val.sample_mask()[..., None]
-        with np.errstate(over="ignore", invalid="ignore"):
-            sq = np.where(mask, ((pred - val.x) / scaling.std) ** 2, 0.0)
-            err = np.sqrt(sq.sum() / (mask.sum() * n_state))
-        export_info["val_rollout_nrmse"] = float(err) if np.isfinite(err) else math.inf
+        export_info["val_rollout_nrmse"] = val_rollout_nrmse(
+            model, parts.val_trajectories(), scaling.std
+        )
 
     info = {
         "spectral_radius": export_info.pop("spectral_radius"),

@@ -27,12 +27,15 @@ def multistep_loss(
     k: int,
     w: LossWeights,
     persistence: bool = False,
+    u: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Eq. (4) on windows ``x`` (B, k+1, n_state) of raw states (``rbf``: (B, k+1, n_rbf)).
 
-    ``zhat_t = K^t z_0`` with ``z_0 = [x_0/std, 1, g(x_0), RBF(x_0)]``; the targets at
-    ``t >= 1`` are ``x_t/std``, ``1``, ``g(x_t)`` with the current encoder (gradients flow
-    through it) and the fixed ``RBF(x_t)``. Returns the total and the unweighted
+    ``zhat_t = K zhat_{t-1} + B u_{t-1}`` (``u`` (B, k, n_input), the inputs of the window's
+    steps, for a net with inputs; else ``zhat_t = K^t z_0``) with
+    ``z_0 = [x_0/std, 1, g(x_0), RBF(x_0)]``; the targets at ``t >= 1`` are ``x_t/std``,
+    ``1``, ``g(x_t)`` with the current encoder (gradients flow through it) and the fixed
+    ``RBF(x_t)``. Returns the total and the unweighted
     decayed sums ``sum_t gamma_d^(t-1) MSE_t`` of each block (``y``; ``g``, which holds
     the constant with the learned observables; ``rbf``).
     ``persistence=True`` scores ``zhat_t = z_0`` instead (the problem's natural scale).
@@ -44,9 +47,9 @@ def multistep_loss(
     target = torch.cat(parts, dim=-1)  # (B, k+1, n_lift)
     z = target[:, 0]
     preds = []
-    for _ in range(k):
+    for t in range(k):
         if not persistence:
-            z = net.K(z)
+            z = net.K(z) if u is None else net.K(z) + net.B(u[:, t])
         preds.append(z)
     err2 = (torch.stack(preds, dim=1) - target[:, 1:]) ** 2  # (B, k, n_lift)
     decay = w.gamma_d ** torch.arange(k, dtype=err2.dtype, device=err2.device)
@@ -70,18 +73,36 @@ def persistence_loss(
     return max(float(loss), 1e-12)
 
 
-def rollout_nrmse(net: DeepKoopmanNet, x: torch.Tensor, lengths: torch.Tensor) -> float:
-    """RMSE of rollouts of trajectories ``x`` (n, n_steps, n_state) from their first states
-    over their task windows (``lengths`` (n,)), in units of the training std."""
+def rollout_sq_error(
+    net: DeepKoopmanNet, x: torch.Tensor, lengths: torch.Tensor, u: torch.Tensor | None = None
+) -> tuple[torch.Tensor, int]:
+    """Sum over the rolled-out samples of the state-mean squared error in units of the
+    training std, and the sample count: rollouts of trajectories ``x`` (n, n_steps,
+    n_state) from their first states over their task windows (``lengths`` (n,)), under
+    their inputs ``u`` (n, n_steps - 1, n_input) for a net with inputs."""
     n = net.n_state
     z = net.lift_scaled(x[:, 0])
     s = x / net.std
     err = torch.zeros((), dtype=x.dtype, device=x.device)
     count = 0
-    for t in range(1, int(lengths.max())):
-        z = net.K(z)
+    for t in range(1, int(lengths.max()) if len(lengths) else 0):
+        z = net.K(z) if u is None else net.K(z) + net.B(u[:, t - 1])
         live = lengths > t
         err = err + ((z[live, :n] - s[live, t]) ** 2).mean(dim=-1).sum()
         count += int(live.sum())
+    return err, count
+
+
+def nrmse_value(err: float, count: int) -> float:
+    """``sqrt(err / count)``, infinite when not finite (a diverged rollout)."""
+    value = math.sqrt(err / max(count, 1)) if math.isfinite(err) else math.inf
+    return value if math.isfinite(value) else math.inf
+
+
+def rollout_nrmse(
+    net: DeepKoopmanNet, x: torch.Tensor, lengths: torch.Tensor, u: torch.Tensor | None = None
+) -> float:
+    """RMSE of the rollouts of :func:`rollout_sq_error`, in units of the training std."""
+    err, count = rollout_sq_error(net, x, lengths, u)
     value = float(torch.sqrt(err / max(count, 1)))
     return value if math.isfinite(value) else math.inf

@@ -27,7 +27,9 @@ class DeepKoopmanNet(nn.Module):
 
     ``mean``/``std`` (n_state,) standardise the encoder input; ``rbf`` (optional) is
     the fixed RBF block, evaluated here only by :meth:`lift` (training feeds
-    precomputed RBF values, which are constants of the data).
+    precomputed RBF values, which are constants of the data). With ``n_input > 0`` a
+    bias-free linear layer ``B`` (n_input -> n_lift) adds the inputs, in their own units, to
+    the scaled step: ``z_s' = K z_s + B u``; without inputs there is no ``B`` at all.
     """
 
     def __init__(
@@ -38,6 +40,7 @@ class DeepKoopmanNet(nn.Module):
         activation: str,
         scaling: StateScaling,
         rbf: RbfLift | None = None,
+        n_input: int = 0,
     ) -> None:
         super().__init__()
         widths = (n_state, *hidden_widths)
@@ -55,6 +58,13 @@ class DeepKoopmanNet(nn.Module):
         with torch.no_grad():
             # K = I: the rollout starts as "nothing moves", a bounded, well-scaled start.
             self.K.weight.copy_(torch.eye(self.n_lift))
+        self.n_input = n_input
+        if n_input > 0:
+            # made after K, so the encoder and K draw the same initial values as without
+            # inputs; B = 0 starts from "the inputs do nothing"
+            self.B = nn.Linear(n_input, self.n_lift, bias=False)
+            with torch.no_grad():
+                self.B.weight.zero_()
         self.register_buffer("mean", torch.as_tensor(scaling.mean, dtype=torch.float64))
         self.register_buffer("std", torch.as_tensor(scaling.std, dtype=torch.float64))
         if rbf is not None:

@@ -1,4 +1,4 @@
-"""The epoch loop of eq. (4): one fit's optimiser, data on the device, early stopping.
+"""The epoch loop of eq. (4): one fit's optimiser, its window sources, early stopping.
 
 :class:`Trainer` owns everything an epoch boundary needs to resume bit-for-bit
 (:class:`TrainState`, the optimiser, scheduler and generator states), which
@@ -17,14 +17,12 @@ import torch
 from torch import nn
 
 from koopcli.errors import TrainingDivergedError
-from koopcli.models.base import TrainingSet
 from koopcli.models.deep_checkpoint import CHECKPOINT_FORMAT
 from koopcli.models.deep_config import DeepKoopmanConfig
-from koopcli.models.deep_loss import LossWeights, multistep_loss, persistence_loss, rollout_nrmse
+from koopcli.models.deep_loss import LossWeights, multistep_loss, persistence_loss
 from koopcli.models.deep_net import DeepKoopmanNet
-from koopcli.models.deep_windows import WindowSampler
+from koopcli.models.deep_source import WindowSource
 from koopcli.models.spectral import clip_spectral_radius, spectral_radius
-from koopcli.observables.rbf import RbfLift
 
 HISTORY_COLUMNS = (
     "epoch",
@@ -83,7 +81,12 @@ def _divergence_message(
 
 
 class Trainer:
-    """One fit's optimiser, data on the device, and the epoch loop of eq. (4)."""
+    """One fit's optimiser, its train / validation windows, and the epoch loop of eq. (4).
+
+    The windows come from :class:`~koopcli.models.deep_source.WindowSource` objects (whole
+    tensors on the device, or read chunk by chunk); the validation windows are gathered
+    once.
+    """
 
     def __init__(
         self,
@@ -92,9 +95,8 @@ class Trainer:
         weights: LossWeights,
         family: str,
         seed: int,
-        x_train: TrainingSet,
-        x_val: TrainingSet,
-        rbf: RbfLift | None,
+        train: WindowSource,
+        val: WindowSource,
         where: str,
     ) -> None:
         self.cfg, self.net, self.weights, self.family = cfg, net, weights, family
@@ -104,15 +106,12 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(seed)
         self.opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.sched = _make_scheduler(self.opt, cfg)
-        self.xt, self.xv = self._tensor(x_train.x), self._tensor(x_val.x)
-        self.lv = torch.as_tensor(x_val.length, device=self.device)
-        # The RBF targets are data: computed once in float64, never part of the graph.
-        self.rt = self._tensor(rbf.transform(x_train.x)) if rbf is not None else None
-        self.rv = self._tensor(rbf.transform(x_val.x)) if rbf is not None else None
-        self.train_windows = WindowSampler(x_train.length, cfg.k)
-        self.val_windows = WindowSampler(x_val.length, cfg.k)
-        self.val_ids = (
-            self.val_windows.spread(cfg.val_windows) if self.val_windows.n_windows else None
+        self.train, self.val = train, val
+        self.train_windows = train.sampler
+        self.val_ids = val.sampler.spread(cfg.val_windows) if val.sampler.n_windows else None
+        self.val_batches = (
+            list(val.batches(self.val_ids, max(cfg.batch_size, 1024)))
+            if self.val_ids is not None else []
         )
         self.state = TrainState(history={c: [] for c in HISTORY_COLUMNS})
 
@@ -151,10 +150,8 @@ class Trainer:
         cfg, net, st = self.cfg, self.net, self.state
         ids = self.train_windows.draw(cfg.windows_per_epoch, self.gen)
         sums = {"loss": 0.0, "y": 0.0, "g": 0.0, "rbf": 0.0}
-        for batch in ids.split(cfg.batch_size):
-            xb = self.train_windows.gather(self.xt, batch)
-            rb = self.train_windows.gather(self.rt, batch) if self.rt is not None else None
-            loss, terms = multistep_loss(net, xb, rb, cfg.k, self.weights)
+        for xb, rb, ub in self.train.batches(ids, cfg.batch_size):
+            loss, terms = multistep_loss(net, xb, rb, cfg.k, self.weights, u=ub)
             value = float(loss.detach())
             if st.ref_loss is None:
                 st.ref_loss = max(value, persistence_loss(net, xb, rb, cfg.k, self.weights))
@@ -165,9 +162,9 @@ class Trainer:
             if cfg.grad_clip is not None:
                 nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
             self.opt.step()
-            sums["loss"] += value * len(batch)
+            sums["loss"] += value * len(xb)
             for key, term in terms.items():
-                sums[key] += float(term.detach()) * len(batch)
+                sums[key] += float(term.detach()) * len(xb)
         return {k: v / len(ids) for k, v in sums.items()}, len(ids)
 
     def bound_spectrum(self, epoch: int) -> tuple[float, float]:
@@ -192,13 +189,11 @@ class Trainer:
         net.eval()
         with torch.no_grad():
             tot, ly = 0.0, 0.0
-            for chunk in self.val_ids.split(max(cfg.batch_size, 1024)):
-                xb = self.val_windows.gather(self.xv, chunk)
-                rb = self.val_windows.gather(self.rv, chunk) if self.rv is not None else None
-                loss, terms = multistep_loss(net, xb, rb, cfg.k, self.weights)
-                tot += float(loss) * len(chunk)
-                ly += float(terms["y"]) * len(chunk)
-            roll = rollout_nrmse(net, self.xv, self.lv)
+            for xb, rb, ub in self.val_batches:
+                loss, terms = multistep_loss(net, xb, rb, cfg.k, self.weights, u=ub)
+                tot += float(loss) * len(xb)
+                ly += float(terms["y"]) * len(xb)
+            roll = self.val.rollout_error(net)
         net.train()
         n = len(self.val_ids)
         return tot / n, ly / n, roll

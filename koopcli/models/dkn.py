@@ -12,8 +12,9 @@ from typing import ClassVar
 
 from pydantic import Field
 
-from koopcli.models.base import Estimator, FitContext, FitResult, ModelConfig, TrainingSet
+from koopcli.models.base import Estimator, FitContext, FitResult, ModelConfig
 from koopcli.models.deep_config import DeepKoopmanConfig
+from koopcli.models.linear_fit import TrainingData
 
 
 class DknConfig(DeepKoopmanConfig):
@@ -30,7 +31,7 @@ class Dkn(Estimator):
     Config: ClassVar[type[ModelConfig]] = DknConfig
     config: DknConfig
 
-    def fit(self, data: TrainingSet, context: FitContext) -> FitResult:
+    def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         from koopcli.models.deep_fit import fit_deep_koopman
 
         return fit_deep_koopman(data, context, self.config, "dkn", uses_rbf=False)

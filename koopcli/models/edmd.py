@@ -52,7 +52,7 @@ def bounded(model: LinearKoopman, rho_max: float | None) -> LinearKoopman:
     if rho_max is None:
         return model
     K = clip_spectral_radius(model.K, rho_max)
-    return LinearKoopman(K, model.C, model.lift)
+    return LinearKoopman(K, model.C, model.lift, model.B)
 
 
 class EdmdRbf(Estimator):
@@ -93,4 +93,5 @@ class Freeze(Estimator):
 
     def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         n = data.n_state
+        # no B: the state is held whatever the input (the yardstick ignores it)
         return FitResult(model=LinearKoopman(np.eye(n), np.eye(n), IdentityLift(n)))

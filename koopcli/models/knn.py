@@ -50,7 +50,8 @@ class NearestTrajectories(FittedModel):
         order = np.take_along_axis(d2, idx, axis=1).argsort(axis=1, kind="stable")
         return np.take_along_axis(idx, order, axis=1)
 
-    def rollout(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
+    def rollout(self, x0: np.ndarray, n_steps: int, u: np.ndarray | None = None
+                ) -> np.ndarray:
         if n_steps + 1 > self.x.shape[1]:
             raise ValueError(
                 f"{n_steps} steps exceed the {self.x.shape[1] - 1} of the stored trajectories"

@@ -13,12 +13,29 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from koopcli.errors import KoopError
-from koopcli.io.artefacts import control_dir, control_metrics_path, rbf_path, timing_path
+from koopcli.io.artefacts import (
+    control_dir,
+    control_metrics_path,
+    model_path,
+    read_trajectory_fingerprint,
+    timing_path,
+    trajectories_path,
+)
 from koopcli.io.store import open_group
+from koopcli.models import MODELS
 from koopcli.params import Params, dump
 from koopcli.report.document import Document
 
-COLOURS = {"koopman_mpc": "tab:blue", "pid": "tab:orange", "nmpc": "tab:green"}
+COLOURS = {"pid": "black", "nmpc": "tab:green"}
+KOOPMAN = "koopman_mpc_"
+"""Prefix of the Koopman MPC controllers: ``koopman_mpc_<model>``."""
+
+
+def colour(name: str) -> str:
+    """A controller's colour: its model's for a Koopman MPC."""
+    if name.startswith(KOOPMAN) and name[len(KOOPMAN):] in MODELS:
+        return MODELS[name[len(KOOPMAN):]].colour
+    return COLOURS.get(name, "k")
 
 
 def _mm(value: float | None) -> str:
@@ -48,7 +65,7 @@ def trajectories_figure(runs: dict[str, dict[str, np.ndarray]], labels: dict[str
     for ax, i in zip(axes[0], show, strict=True):
         target = None
         for name, arr in runs.items():
-            ax.plot(arr["t"], arr["states"][i, :, 0], color=COLOURS.get(name, "k"), lw=1.3,
+            ax.plot(arr["t"], arr["states"][i, :, 0], color=colour(name), lw=1.3,
                     label=labels[name])
             target = float(arr["targets"][i])
         assert target is not None
@@ -72,7 +89,7 @@ def solve_time_figure(times: dict[str, dict[str, Any]], labels: dict[str, str]) 
     for name, t in times.items():
         edges = np.asarray(t["hist_edges_s"]) * 1e3
         counts = np.asarray(t["hist_counts"], float)
-        ax.stairs(counts / max(counts.sum(), 1.0), edges, color=COLOURS.get(name, "k"),
+        ax.stairs(counts / max(counts.sum(), 1.0), edges, color=colour(name),
                   label=f"{labels.get(name, name)} (median {_ms(t['median_s'])} ms)")
     ax.set_xscale("log")
     ax.set_xlabel("wall time per control step (ms)")
@@ -81,6 +98,54 @@ def solve_time_figure(times: dict[str, dict[str, Any]], labels: dict[str, str]) 
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def _against_nmpc(name: str, ctrl: dict[str, Any], tasks: list[dict[str, Any]],
+                  describe: Any, failed: Any) -> list[str]:
+    """Koopman MPC ``name`` against NMPC with the same cost on the exact model."""
+    out: list[str] = []
+    label = ctrl[name]["label"]
+    k, n = failed(name), failed("nmpc")
+    if k - n:
+        out.append(
+            f"{label} fails where NMPC on the true model succeeds on "
+            f"{len(k - n)} task(s) ({'; '.join(describe(i) for i in sorted(k - n))}): "
+            "there the lifted linear model is the cause.")
+    if k & n:
+        both = "; ".join(describe(i) for i in sorted(k & n))
+        out.append(
+            f"{label} and NMPC both fail {len(k & n)} task(s) ({both}): "
+            "with the exact model failing too, the input bound and the horizon, not the "
+            "Koopman model, limit these; neither MPC detects it.")
+    if n - k:
+        out.append(f"{label} succeeds where NMPC fails on {len(n - k)} task(s) "
+                   "(NMPC's local solver stops early or its R on u leaves an offset).")
+    bad_steps = sum(t.get("steps_not_solved", 0) for t in ctrl[name]["per_task"])
+    if bad_steps:
+        out.append(f"OSQP did not report 'solved' on {bad_steps} steps of {label}.")
+    koop = ctrl[name]
+    fin_in = koop["subsets"]["inside"]["final_error"]["mean"]
+    fin_out = koop["subsets"]["outside"]["final_error"]["mean"]
+    ref_out = ctrl["nmpc"]["subsets"]["outside"]["final_error"]["mean"]
+    if fin_in is not None and fin_out is not None and ref_out is not None:
+        worst = max(range(len(tasks)), key=lambda i: koop["per_task"][i]["final_error"]
+                    or 0.0)
+        cause = (
+            "NMPC on the exact model, with the same cost, ends about as far off, so the "
+            "cost sets most of it (holding x = r takes u = k r against the spring, and "
+            "the weight on u^2 trades position for force), not the lifted model"
+            if fin_out <= 1.5 * ref_out else
+            "NMPC on the exact model with the same cost ends closer, so the lifted "
+            "model's steady-state gain (a constant B for an input that enters the "
+            "observables state-dependently) is the cause"
+        )
+        out.append(
+            f"{label} holds with a steady offset (no integral action or disturbance "
+            f"estimate): mean final error {_mm(fin_in)} mm inside the band and "
+            f"{_mm(fin_out)} mm outside it (NMPC {_mm(ref_out)} mm outside), worst "
+            f"{_mm(koop['per_task'][worst]['final_error'])} mm at {describe(worst)}; "
+            f"{cause}.")
+    return out
 
 
 def failure_sentences(m: dict[str, Any]) -> list[str]:
@@ -111,47 +176,8 @@ def failure_sentences(m: dict[str, Any]) -> list[str]:
             f"{block['label']} fails {len(bad)} of {len(tasks)} tasks "
             f"({sub['inside']['n_tasks'] - sub['inside']['success']['n']} inside the band, "
             f"{sub['outside']['n_tasks'] - sub['outside']['success']['n']} outside): {cells}.")
-    if "koopman_mpc" in ctrl and "nmpc" in ctrl:
-        k, n = failed("koopman_mpc"), failed("nmpc")
-        if k - n:
-            out.append(
-                f"Koopman MPC fails where NMPC on the true model succeeds on "
-                f"{len(k - n)} task(s) ({'; '.join(describe(i) for i in sorted(k - n))}): "
-                "there the lifted linear model is the cause.")
-        if k & n:
-            both = "; ".join(describe(i) for i in sorted(k & n))
-            out.append(
-                f"Both MPCs fail {len(k & n)} task(s) ({both}): "
-                "with the exact model failing too, the input bound and the horizon, not the "
-                "Koopman model, limit these; neither MPC detects it.")
-        if n - k:
-            out.append(f"Koopman MPC succeeds where NMPC fails on {len(n - k)} task(s) "
-                       "(NMPC's local solver stops early or its R on u leaves an offset).")
-        bad_steps = sum(t.get("steps_not_solved", 0) for t in ctrl["koopman_mpc"]["per_task"])
-        if bad_steps:
-            out.append(f"OSQP did not report 'solved' on {bad_steps} Koopman MPC steps.")
-        koop = ctrl["koopman_mpc"]
-        fin_in = koop["subsets"]["inside"]["final_error"]["mean"]
-        fin_out = koop["subsets"]["outside"]["final_error"]["mean"]
-        ref_out = ctrl["nmpc"]["subsets"]["outside"]["final_error"]["mean"]
-        if fin_in is not None and fin_out is not None and ref_out is not None:
-            worst = max(range(len(tasks)), key=lambda i: koop["per_task"][i]["final_error"]
-                        or 0.0)
-            cause = (
-                "NMPC on the exact model, with the same cost, ends about as far off, so the "
-                "cost sets most of it (holding x = r takes u = k r against the spring, and "
-                "the weight on u^2 trades position for force), not the lifted model"
-                if fin_out <= 1.5 * ref_out else
-                "NMPC on the exact model with the same cost ends closer, so the lifted "
-                "model's steady-state gain (a constant B for an input that enters the RBF "
-                "observables state-dependently) is the cause"
-            )
-            out.append(
-                f"Koopman MPC holds with a steady offset (no integral action or disturbance "
-                f"estimate): mean final error {_mm(fin_in)} mm inside the band and "
-                f"{_mm(fin_out)} mm outside it (NMPC {_mm(ref_out)} mm outside), worst "
-                f"{_mm(koop['per_task'][worst]['final_error'])} mm at {describe(worst)}; "
-                f"{cause}.")
+    for name in (n for n in ctrl if n.startswith(KOOPMAN) and "nmpc" in ctrl):
+        out += _against_nmpc(name, ctrl, tasks, describe, failed)
     n = len(tasks)
     s = next(iter(ctrl.values()))["subsets"]["all"]["success"]
     out.append(
@@ -188,32 +214,42 @@ def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -
         doc.paragraph(f"Control results are stale (made with other control.{entry} params or "
                       f"seed than params.yaml holds); rerun koop control --system {entry}.")
         return
-    rbf_model = m["params"].get("rbf_model", "")
+    trajectories = trajectories_path(data_dir, entry)
     try:
-        rbf_now = open_group(rbf_path(data_dir, entry, rbf_model), "rbf", "cluster-rbf").attrs
+        data_now = read_trajectory_fingerprint(trajectories, entry)
     except KoopError:
-        rbf_now = {}
-    if m.get("inputs", {}).get("rbf") != rbf_now.get("fingerprint"):
-        doc.paragraph(f"Control results are stale (made with another RBF set than "
-                      f"data/{entry}/rbf/{rbf_model}.zarr); rerun koop control --system {entry}.")
+        data_now = None
+    if m.get("inputs", {}).get("trajectories") != data_now:
+        doc.paragraph(f"Control results are stale (made on other trajectories than "
+                      f"{trajectories}); rerun koop control --system {entry}.")
         return
+    for model in m["params"]["models"]:
+        try:
+            now = open_group(model_path(data_dir, entry, model), "model", "koop train").attrs
+        except KoopError:
+            now = {}
+        if m.get("inputs", {}).get(f"model:{model}") != now.get("fingerprint"):
+            doc.paragraph(f"Control results are stale (made with another {model} model than "
+                          f"data/{entry}/models/{model}.zarr); rerun koop control --system "
+                          f"{entry}.")
+            return
     p, labels = m["params"], {n: m["controllers"][n]["label"] for n in names}
-    ol = m["model"]["open_loop"]
+    plans = "; ".join(
+        f"{model} (lifted size {info['n_lift']}): {_mm(info['open_loop']['rms_x_to_horizon_m'])}"
+        f" mm RMS over the horizon, {_mm(info['open_loop']['rms_x_at_horizon_m'])} mm at it"
+        for model, info in m["models"].items())
     doc.paragraph(
         f"Move the block to a target position and hold it, in closed loop on the true "
         f"simulator, from {len(m['tasks'])} held-out start states: "
         f"{sum(t['inside'] for t in m['tasks'])} targets inside the sticking band |r| <= "
         f"F_brk/k = {m['band']:.3g} m, the rest outside; {p['run_duration']} s runs at dt = "
-        f"{m['dt']} s, |u| <= {m['u_max']:.3g} N. Koopman MPC: EDMDc on [x, 1, "
-        f"{p['rbf_model']} RBFs] (lifted size {m['model']['n_lift']}) from {p['n_train']} "
-        f"random-excitation runs, horizon {p['horizon']} ({p['horizon'] * m['dt']:g} s), "
-        f"condensed QP in OSQP, warm-started; NMPC: the same cost on the true ODE (RK4, "
-        f"L-BFGS-B); PID: gains kp {m['pid']['kp']:g}, ki {m['pid']['ki']:g}, kd "
-        f"{m['pid']['kd']:g} from a grid tuned on {p['pid_n_tasks']} other tasks. Open-loop "
-        f"EDMDc position error on {p['n_val']} held-out excitation runs: "
-        f"{_mm(ol['rms_x_to_horizon_m'])} mm RMS over the horizon, "
-        f"{_mm(ol['rms_x_at_horizon_m'])} mm at it, {_mm(ol['rms_x_to_end_m'])} mm over "
-        f"{p['train_duration']} s.")
+        f"{m['dt']:g} s, |u| <= {m['u_max']:.3g} N. One Koopman MPC per model that the train "
+        f"stage fitted on this entry's recorded random force (EDMDc, or the deep models' "
+        f"learned B), horizon {p['horizon']} ({p['horizon'] * m['dt']:g} s), condensed QP "
+        f"in OSQP, warm-started; NMPC: the same cost on the true ODE (RK4, L-BFGS-B); PID: "
+        f"gains kp {m['pid']['kp']:g}, ki {m['pid']['ki']:g}, kd {m['pid']['kd']:g} from a "
+        f"grid tuned on {p['pid_n_tasks']} other tasks. Open-loop position error of each "
+        f"model under the recorded inputs of the {m['n_val_runs']} validation runs: {plans}.")
     show = show_tasks(m["tasks"])
     doc.figure(trajectories_figure(runs, labels, show, m["band"], p["success_tol"]),
                f"{entry}: closed-loop position against the target (dashed, grey: the success "

@@ -1,8 +1,10 @@
 """Chunks of drops and the work of one chunk, in whichever process runs it.
 
 Drop ``i`` is numbered over train then val (``0 .. n_train + n_val - 1``) and draws its
-initial state from ``rng_for(seed, "simulate", module, f"drop{i}")``; a system integrates
-each row of ``x0`` on its own, so a chunk of drops gives the same bytes as the whole batch.
+initial state from ``rng_for(seed, "simulate", module, f"drop{i}")`` and, when the entry
+records inputs (``excitation``), its inputs from ``rng_for(seed, "simulate", module,
+f"drop{i}", "input")``; a system integrates each row of ``x0`` on its own, so a chunk of
+drops gives the same bytes as the whole batch.
 """
 
 from __future__ import annotations
@@ -14,9 +16,10 @@ from typing import Any
 import numpy as np
 
 from koopcli.errors import KoopError
-from koopcli.io.store import CHUNK_BYTES, write_region
+from koopcli.io.store import rows_per_chunk, write_region
 from koopcli.seeding import rng_for
 from koopcli.systems import SimulationConfig, System, get_system
+from koopcli.systems.excitation import excitation_inputs
 
 DROPS_PER_CHUNK = 64
 """At most this many drops per zarr chunk (and per task): a chunk of peg drops (2001
@@ -32,8 +35,7 @@ def chunk_rows(n_steps: int, n_state: int, limit: int = DROPS_PER_CHUNK) -> int:
     Depends only on the shape of a drop, never on the cluster, so every path writes the
     same chunks.
     """
-    row_bytes = max(1, n_steps * n_state * 8)
-    return max(1, min(int(limit), CHUNK_BYTES // row_bytes))
+    return rows_per_chunk((max(1, int(limit)), n_steps, n_state), 8)
 
 
 @dataclass(frozen=True)
@@ -70,9 +72,28 @@ def initial_states(sim: System, seed: int, module: str, drops: range) -> np.ndar
     ])
 
 
+def drop_inputs(sim: System, seed: int, module: str, drops: range, t: np.ndarray
+                ) -> np.ndarray | None:
+    """Excitation inputs of ``drops`` (n, n_steps - 1, n_input), one stream per drop, or
+    ``None`` when the system's config records none."""
+    exc = sim.config.excitation
+    if exc is None:
+        return None
+    n_int, dt = int(t.size) - 1, float(t[1] - t[0])
+    return np.concatenate([
+        excitation_inputs(exc, 1, n_int, dt,
+                          rng_for(seed, "simulate", module, f"drop{i}", "input"))
+        for i in drops
+    ])
+
+
 def _simulate(sim: System, x0: np.ndarray, t: np.ndarray,
-              progress: Callable[[int], None] | None = None) -> Any:
-    result = sim.simulate(x0, t, progress=progress)
+              progress: Callable[[int], None] | None = None,
+              u: np.ndarray | None = None) -> Any:
+    if u is None:
+        result = sim.simulate(x0, t, progress=progress)
+    else:
+        result = sim.simulate_with_input(x0, t, u, progress=progress)
     return result, {**result.per_trajectory, **sim.task_windows(result)}
 
 
@@ -83,6 +104,8 @@ class Schema:
     n_state: int
     per_sample: dict[str, str]
     per_trajectory: dict[str, str]
+    n_input: int = 0
+    """Inputs recorded per interval as ``u`` (0: none)."""
 
 
 @dataclass(frozen=True)
@@ -113,11 +136,13 @@ def probe(job: ChunkJob) -> Schema:
     (cheap; on a fresh worker it also compiles the system's kernels)."""
     sim = job.system()
     x0 = initial_states(sim, job.seed, job.module, range(1))
-    result, per_traj = _simulate(sim, x0, job.t[:2])
+    u = drop_inputs(sim, job.seed, job.module, range(1), job.t[:2])
+    result, per_traj = _simulate(sim, x0, job.t[:2], u=u)
     return Schema(
         n_state=int(result.x.shape[-1]),
         per_sample={k: np.asarray(v).dtype.str for k, v in result.per_sample.items()},
         per_trajectory={k: np.asarray(v).dtype.str for k, v in per_traj.items()},
+        n_input=0 if u is None else int(u.shape[-1]),
     )
 
 
@@ -128,13 +153,16 @@ def run_chunk(job: ChunkJob, chunk: Chunk,
     sim = job.system()
     try:
         x0 = initial_states(sim, job.seed, job.module, chunk.drops)
-        result, per_traj = _simulate(sim, x0, job.t, progress)
+        u = drop_inputs(sim, job.seed, job.module, chunk.drops, job.t)
+        result, per_traj = _simulate(sim, x0, job.t, progress, u)
     except KoopError as exc:
         raise type(exc)(
             f"{exc} (in drops {chunk.drops.start}-{chunk.drops.stop - 1}, the "
             f"{chunk.split} rows {chunk.start}-{chunk.stop - 1})"
         ) from None
     write_region(job.group, f"{chunk.split}/x", chunk.start, result.x)
+    if u is not None:
+        write_region(job.group, f"{chunk.split}/u", chunk.start, u)
     for name, values in result.per_sample.items():
         write_region(job.group, f"{chunk.split}/{name}", chunk.start, values)
     return {k: np.asarray(v) for k, v in per_traj.items()}
@@ -157,11 +185,13 @@ def simulate_in_memory(
     """The reference path: every drop in one batch, in memory. Per split: ``x``, ``t`` and
     the per-sample and per-trajectory arrays (what a streamed artefact must hold)."""
     x0 = initial_states(sim, seed, module, range(n_train + n_val))
-    result, per_traj = _simulate(sim, x0, t)
+    u = drop_inputs(sim, seed, module, range(n_train + n_val), t)
+    result, per_traj = _simulate(sim, x0, t, u=u)
     out = {}
     for split, rows in (("train", slice(0, n_train)), ("val", slice(n_train, None))):
         out[split] = {
             "t": result.t, "x": result.x[rows],
+            **({} if u is None else {"u": u[rows]}),
             **{k: v[rows] for k, v in result.per_sample.items()},
             **{k: v[rows] for k, v in per_traj.items()},
         }

@@ -1,16 +1,17 @@
 """Stage ``control``: Koopman MPC through stick-slip on the true simulator, against a tuned
 PID and nonlinear MPC on the true model.
 
-For one study entry whose system takes an input (the block), params ``control.<entry>``:
+For one study entry of the block whose trajectories record inputs
+(``simulate.<entry>.excitation``), params ``control.<entry>``:
 
-1. random-excitation trajectories of the entry's block (``simulate.<entry>`` physics),
-   seeded from ``(seed, "control", entry, ...)``;
-2. EDMDc on ``[x, 1, RBF]`` with member 0 of the RBF set ``data/<entry>/rbf/<name>.zarr``
-   (refused if stale for ``cluster_rbf.<entry>.<name>``), and its open-loop error;
-3. held-out tasks (start state, target inside or outside the sticking band
+1. the Koopman models ``control.<entry>.models`` as the train stage fitted them on the
+   entry's excitation (``data/<entry>/models/<name>.zarr``, member 0; refused if stale or
+   without ``B``), and each one's open-loop error on the validation runs with their
+   recorded inputs;
+2. held-out tasks (start state, target inside or outside the sticking band
    ``|r| <= F_brk / k``) and, from another seed stream, the PID's training tasks;
-4. Koopman MPC (OSQP), the grid-tuned PID and NMPC on the same held-out tasks in closed loop
-   on the true simulator.
+3. one Koopman MPC (OSQP) per model, the grid-tuned PID and NMPC on the same held-out tasks
+   in closed loop on the true simulator, at the models' step.
 
 Writes ``data/<entry>/control/<controller>.zarr`` (states, inputs, targets, starts; byte-
 stable, no wall times), ``data/<entry>/control_metrics.json`` (tracking metrics with
@@ -32,33 +33,35 @@ from scipy import stats
 from koopcli.control import PID, BlockNMPC, KoopmanMPC, MPCWeights, run_many, tune_pid
 from koopcli.control.closed_loop import ClosedLoopRun
 from koopcli.control.config import ControlConfig
-from koopcli.control.edmdc import ControlledKoopman, fit_edmdc
+from koopcli.control.edmdc import ControlledKoopman, from_linear
 from koopcli.control.metrics import tracking_metrics
-from koopcli.errors import ArtefactError, KoopError, ParamsError
+from koopcli.errors import ParamsError
 from koopcli.io.artefacts import (  # noqa: F401 - path helpers re-exported for callers
-    RbfSet,
+    TrajectorySet,
     control_dir,
     control_metrics_path,
     control_path,
-    read_rbf,
-    read_trajectory_fingerprint,
+    model_path,
+    read_model,
+    read_trajectories,
+    trajectories_path,
     write_timing,
 )
-from koopcli.io.store import open_group, write_file_atomic, write_group
+from koopcli.io.store import write_file_atomic, write_group
 from koopcli.metrics import json_safe, t_interval
-from koopcli.observables import state_lift
+from koopcli.models import LinearKoopman
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import rng_for
-from koopcli.stages.freshness import check_rbf, simulation_fingerprint
-from koopcli.systems.block import SlidingBlock, random_excitation
+from koopcli.stages.freshness import check_model, check_trajectories
+from koopcli.systems.block import SlidingBlock
 
 CONTROLLERS: dict[str, str] = {
-    "koopman_mpc": "Koopman MPC (EDMDc, OSQP)",
     "pid": "PID (grid-tuned)",
     "nmpc": "NMPC (true model, L-BFGS-B)",
 }
-"""Artefact name -> label, in report order."""
+"""The baselines' artefact name -> label; each Koopman MPC is ``koopman_mpc_<model>``,
+before them in report order."""
 
 SUBSETS = ("all", "inside", "outside")
 
@@ -68,34 +71,50 @@ SUBSETS = ("all", "inside", "outside")
 # --- inputs ------------------------------------------------------------------------------
 
 
-def check_rbf_current(params: Params, entry: str, name: str, rbf_set: RbfSet,
-                      trajectories: Path) -> None:
-    """The RBF set is current: fitted on the trajectory set at ``trajectories`` (which the
-    current ``simulate.<entry>`` made) with the current ``cluster_rbf.<entry>.<name>``
-    params and seed. Only attributes are read, not the trajectories' arrays."""
-    art = open_group(trajectories, "trajectories", f"`koop simulate --system {entry}`")
-    if art.attrs.get("fingerprint") != simulation_fingerprint(params, entry):
-        raise ArtefactError(
-            f"{trajectories}: stale, it was simulated with other simulate.{entry} params (or "
-            f"seed) than the params file holds; rerun `koop simulate --system {entry}`"
-        )
-    check_rbf(params, entry, name, rbf_set, read_trajectory_fingerprint(trajectories, entry))
-
-
 def _block(params: Params, entry: str, cfg: ControlConfig) -> SlidingBlock:
     module = params.module(entry)
     if module != "block":
         raise ParamsError(f"control.{entry}: system {module!r} has no control stage (block)")
-    if cfg.rbf_model not in params.top.rbf_models:
-        raise ParamsError(
-            f"control.{entry}.rbf_model: {cfg.rbf_model!r} is not in rbf_models "
-            f"({', '.join(params.top.rbf_models) or 'none'}); name a model with an RBF set"
-        )
     block = SlidingBlock(params.simulation(entry))
+    exc = block.config.excitation
+    if exc is None:
+        raise ParamsError(f"control.{entry}: simulate.{entry} records no inputs; add "
+                          f"simulate.{entry}.excitation so the models learn a B")
     if block.config.stiffness <= 0:
         raise ParamsError(f"simulate.{entry}.stiffness=0: the block has no sticking band "
                           "|x| <= F_brk / k to place the control targets around")
+    if cfg.u_max * block.config.breakaway_force > exc.u_max[0] * (1 + 1e-12):
+        raise ParamsError(
+            f"control.{entry}.u_max: {cfg.u_max} F_brk = "
+            f"{cfg.u_max * block.config.breakaway_force:.4g} N exceeds the excitation bound "
+            f"simulate.{entry}.excitation.u_max = {exc.u_max[0]:.4g} N the models learned from")
+    for name in cfg.models:
+        if name not in params.all_models:
+            raise ParamsError(f"control.{entry}.models: {name!r} is not a model of the study "
+                              f"({', '.join(params.all_models)})")
     return block
+
+
+def controller_name(model: str) -> str:
+    """Artefact name of the Koopman MPC that plans with ``model``."""
+    return f"koopman_mpc_{model}"
+
+
+def load_models(params: Params, entry: str, cfg: ControlConfig, data_dir: Path,
+                data: TrajectorySet) -> tuple[dict[str, ControlledKoopman], dict[str, str]]:
+    """Member 0 of each of ``cfg.models``, checked current for the trajectories ``data``
+    and to have an input matrix, and each model artefact's fingerprint."""
+    out, fingerprints = {}, {}
+    for name in cfg.models:
+        loaded = read_model(model_path(data_dir, entry, name), entry, name)
+        check_model(params, entry, name, loaded, data)
+        member = loaded.members[0]
+        if not isinstance(member, LinearKoopman) or member.B is None:
+            raise ParamsError(f"control.{entry}.models: {name!r} has no input matrix B "
+                              "(a yardstick that ignores the input); name a Koopman model")
+        out[name] = from_linear(member)
+        fingerprints[name] = str(loaded.attrs["fingerprint"])
+    return out, fingerprints
 
 
 def draw_tasks(
@@ -119,16 +138,6 @@ def draw_tasks(
     starts = np.column_stack([rng.uniform(*cfg.start_position, n),
                               rng.uniform(*cfg.start_velocity, n)])
     return starts, targets, inside
-
-
-def excitation(block: SlidingBlock, cfg: ControlConfig, n: int, u_max: float,
-               rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """States (n, n_steps, 2) and the forces (n, n_steps - 1) N that drove them."""
-    n_int = int(round(cfg.train_duration / cfg.dt))
-    t = np.arange(n_int + 1) * cfg.dt
-    x0 = block.sample_initial_states(n, rng)
-    u = random_excitation(n, n_int, cfg.dt, u_max, rng, cfg.hold_range, cfg.p_zero)
-    return block.simulate_input(x0, t, u), u
 
 
 def open_loop_error(model: ControlledKoopman, x: np.ndarray, u: np.ndarray, horizon: int
@@ -238,51 +247,46 @@ def solve_time_summary(runs: Sequence[ClosedLoopRun]) -> dict[str, Any]:
 def run(
     params: Params,
     entry: str,
-    rbf_path: Path,
+    data_dir: Path,
     out_dir: Path,
     metrics_out: Path,
     timing: Path,
-    trajectories: Path | None = None,
 ) -> dict[str, Any]:
-    """``trajectories``: the entry's trajectory set the RBF set was fitted on (default:
-    ``trajectories.zarr`` of the entry's data folder, two levels above ``rbf_path``)."""
+    """Control runs of study entry ``entry`` on its trained models under ``data_dir``."""
     cfg = params.control(entry)
     block = _block(params, entry, cfg)
-    rbf_set = read_rbf(rbf_path, entry, cfg.rbf_model)
-    trajectories = trajectories or Path(rbf_path).parent.parent / "trajectories.zarr"
-    check_rbf_current(params, entry, cfg.rbf_model, rbf_set, trajectories)
+    data = read_trajectories(trajectories_path(data_dir, entry), entry)
+    check_trajectories(params, entry, data)
+    stride = params.stride(entry)
+    dt = float(data.attrs["dt"]) * stride
+    if cfg.run_duration < 2 * dt:
+        raise ParamsError(f"control.{entry}.run_duration: {cfg.run_duration} s holds fewer "
+                          f"than 2 control intervals of {dt:g} s")
+    models, model_fps = load_models(params, entry, cfg, data_dir, data)
     bc = block.config
     u_max = cfg.u_max * bc.breakaway_force
     band = bc.breakaway_force / bc.stiffness
     out_dir.mkdir(parents=True, exist_ok=True)
     walls: dict[str, float] = {}
     t_start = time.perf_counter()
-
-    say(f"control {entry}: {cfg.n_train} excitation trajectories of {cfg.train_duration} s")
-    tic = time.perf_counter()
-    X, U = excitation(block, cfg, cfg.n_train, u_max,
-                      rng_for(params.seed, "control", entry, "excitation"))
-    Xv, Uv = excitation(block, cfg, cfg.n_val, u_max,
-                        rng_for(params.seed, "control", entry, "excitation-val"))
-    walls["excitation_s"] = time.perf_counter() - tic
-    tic = time.perf_counter()
-    model = fit_edmdc(state_lift(2, rbf_set.members[0]), X, U, cfg.ridge)
-    if not (np.all(np.isfinite(model.K)) and np.all(np.isfinite(model.B))):
-        raise KoopError(f"control.{entry}: the EDMDc fit is not finite; raise "
-                        f"control.{entry}.ridge")
-    walls["fit_s"] = time.perf_counter() - tic
-    open_loop = open_loop_error(model, Xv, Uv, cfg.horizon)
-    open_loop["duration_s"] = cfg.train_duration
+    try:
+        val = data.val.strided(stride)
+    except ValueError as exc:
+        raise ParamsError(f"train.{entry}.stride: {exc}") from None
+    open_loop = {}
+    for name, model in models.items():
+        open_loop[name] = open_loop_error(model, val.x, val.u, cfg.horizon)
+        open_loop[name]["duration_s"] = float(val.t[-1] - val.t[0])
 
     starts, targets, inside = draw_tasks(cfg, band, cfg.n_tasks, cfg.n_inside,
                                          rng_for(params.seed, "control", entry, "tasks"))
     tr_starts, tr_targets, _ = draw_tasks(
         cfg, band, cfg.pid_n_tasks, (cfg.pid_n_tasks + 1) // 2,
         rng_for(params.seed, "control", entry, "pid-tasks"))
-    n_steps = int(round(cfg.run_duration / cfg.dt))
+    n_steps = int(round(cfg.run_duration / dt))
     q = (cfg.q_position, cfg.q_velocity)
     try:
-        nmpc = BlockNMPC(block, cfg.dt, cfg.horizon, q, cfg.r_input, cfg.r_rate, u_max,
+        nmpc = BlockNMPC(block, dt, cfg.horizon, q, cfg.r_input, cfg.r_rate, u_max,
                          n_sub=cfg.nmpc_n_sub, move_block=cfg.nmpc_move_block,
                          maxiter=cfg.nmpc_maxiter, ftol=cfg.nmpc_ftol)
     except ValueError as exc:
@@ -292,7 +296,7 @@ def run(
         return np.array(nmpc.interval(float(x[0]), float(x[1]), float(u))[:2])
 
     def pid_score(pid: PID) -> float:
-        runs = run_many(rk4_plant, pid, tr_starts, tr_targets, n_steps, cfg.dt)
+        runs = run_many(rk4_plant, pid, tr_starts, tr_targets, n_steps, dt)
         per = [tracking_metrics(r, u_max, cfg.settle_band, cfg.success_tol) for r in runs]
         return float(np.mean([m.rms_error + cfg.pid_final_weight * m.final_error
                               for m in per]))
@@ -300,34 +304,37 @@ def run(
     say(f"control {entry}: tuning the PID on {cfg.pid_n_tasks} training tasks "
         f"({len(cfg.pid_kp) * len(cfg.pid_ki) * len(cfg.pid_kd)} gains)")
     tic = time.perf_counter()
-    gains, score, _ = tune_pid(pid_score, cfg.dt, u_max, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd)
+    gains, score, _ = tune_pid(pid_score, dt, u_max, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd)
     walls["pid_tuning_s"] = time.perf_counter() - tic
 
-    controllers = {
-        "koopman_mpc": KoopmanMPC(
-            model, cfg.horizon, MPCWeights.diagonal(list(q), cfg.r_input, cfg.r_rate), u_max,
-            eps=cfg.osqp_eps, max_iter=cfg.osqp_max_iter),
-        "pid": PID(gains, cfg.dt, u_max),
-        "nmpc": nmpc,
+    weights = MPCWeights.diagonal(list(q), cfg.r_input, cfg.r_rate)
+    controllers: dict[str, Any] = {
+        controller_name(name): KoopmanMPC(model, cfg.horizon, weights, u_max,
+                                          eps=cfg.osqp_eps, max_iter=cfg.osqp_max_iter)
+        for name, model in models.items()
     }
-    inputs = {"rbf": rbf_set.fingerprint, "trajectories": simulation_fingerprint(params, entry)}
+    controllers |= {"pid": PID(gains, dt, u_max), "nmpc": nmpc}
+    labels = {controller_name(n): f"Koopman MPC ({n}, OSQP)" for n in models} | {
+        "pid": CONTROLLERS["pid"], "nmpc": CONTROLLERS["nmpc"]}
+    inputs = {"trajectories": data.fingerprint,
+              **{f"model:{n}": fp for n, fp in model_fps.items()}}
     fp = fingerprint("control", params.seed, entry, dump(cfg), dump(params.simulation(entry)),
-                     inputs)
+                     stride, inputs)
     results: dict[str, Any] = {}
     solve_times: dict[str, Any] = {}
     for name, controller in controllers.items():
-        say(f"control {entry}: {CONTROLLERS[name]} on {cfg.n_tasks} tasks of "
+        say(f"control {entry}: {labels[name]} on {cfg.n_tasks} tasks of "
             f"{cfg.run_duration} s")
         rec = _Recorder(controller)
         tic = time.perf_counter()
-        runs = run_many(block.step, rec, starts, targets, n_steps, cfg.dt)
+        runs = run_many(block.step, rec, starts, targets, n_steps, dt)
         walls[f"closed_loop_{name}_s"] = time.perf_counter() - tic
         tasks = per_task(runs, u_max, cfg)
         for task, bad in zip(tasks, rec.not_solved, strict=True):
             task["steps_not_solved"] = bad
         masks = {"all": np.ones_like(inside), "inside": inside, "outside": ~inside}
         results[name] = {
-            "label": CONTROLLERS[name],
+            "label": labels[name],
             "subsets": {s: subset_summary([t for t, m in zip(tasks, masks[s], strict=True)
                                            if m], cfg.confidence) for s in SUBSETS},
             "per_task": tasks,
@@ -338,9 +345,9 @@ def run(
             {"t": runs[0].t, "states": np.stack([r.x for r in runs]),
              "inputs": np.stack([r.u for r in runs]), "targets": targets, "starts": starts,
              "inside": inside.astype(np.int8)},
-            {"entry": entry, "controller": name, "label": CONTROLLERS[name],
+            {"entry": entry, "controller": name, "label": labels[name],
              "params": dump(cfg), "seed": params.seed, "inputs": inputs, "fingerprint": fp,
-             "u_max": u_max, "band": band, "dt": cfg.dt},
+             "u_max": u_max, "band": band, "dt": dt},
             finite=False,  # a run whose plant failed holds NaN after the failure
         )
     metrics = {
@@ -351,11 +358,12 @@ def run(
         "fingerprint": fp,
         "u_max": u_max,
         "band": band,
-        "dt": cfg.dt,
+        "dt": dt,
         "n_steps": n_steps,
         "confidence": cfg.confidence,
-        "model": {"rbf_model": cfg.rbf_model, "n_lift": model.n_lift,
-                  "open_loop": open_loop},
+        "models": {n: {"controller": controller_name(n), "n_lift": m.n_lift,
+                       "open_loop": open_loop[n]} for n, m in models.items()},
+        "n_val_runs": int(val.x.shape[0]),
         "pid": {"kp": gains.kp, "ki": gains.ki, "kd": gains.kd, "score": score},
         "tasks": [{"start": s.tolist(), "target": float(r), "inside": bool(i)}
                   for s, r, i in zip(starts, targets, inside, strict=True)],

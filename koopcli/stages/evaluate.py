@@ -121,7 +121,10 @@ def run(
     check_trajectories(params, entry, data)
     sim = build_system(data)
     stride = params.stride(entry)
-    val = data.val.strided(stride)
+    try:
+        val = data.val.strided(stride)
+    except ValueError as exc:
+        raise KoopError(f"train.{entry}.stride: {exc}") from None
     n_steps = int(val.length().max()) - 1
     too_long = [h for h in config.horizons if h > n_steps]
     if too_long:
@@ -130,6 +133,8 @@ def run(
             "validation task windows; lower them or lengthen the drops"
         )
     true = val.x[:, : n_steps + 1]
+    # recorded inputs drive every model with a B; models without one ignore them
+    u_val = None if val.u is None else val.u[:, :n_steps]
     end = np.minimum(val.per_trajectory.get("eval_end", np.full(true.shape[0], n_steps)),
                      n_steps)
     task_end = np.minimum(val.length() - 1, n_steps)
@@ -159,7 +164,12 @@ def run(
         loaded = read_model(path, entry, model)
         check_model(params, entry, model, loaded, data)
         started = time.perf_counter()
-        preds = np.stack([mem.rollout(true[:, 0], n_steps) for mem in loaded.members])
+        try:
+            preds = np.stack([mem.rollout(true[:, 0], n_steps, u_val)
+                              for mem in loaded.members])
+        except ValueError as exc:
+            raise KoopError(f"{path}: {exc}; retrain it on the current trajectories "
+                            f"(`koop train --system {entry} --model {model}`)") from None
         rollout_seconds[model] = (time.perf_counter() - started) / max(n_steps, 1)
         with np.errstate(over="ignore", invalid="ignore"):
             diff = preds - true[None]
@@ -173,6 +183,7 @@ def run(
             "description": spec.description,
             "n_members": len(loaded.members),
             "n_lift": loaded.members[0].n_lift,
+            "n_input": loaded.members[0].n_input,
             "parameter_count": loaded.members[0].parameter_count(),
             "spectral_radius_members": loaded.attrs.get("spectral_radius"),
             "model_fingerprint": loaded.attrs["fingerprint"],
@@ -217,6 +228,7 @@ def run(
         "entry": entry,
         "system": str(data.attrs["system"]),
         "n_val": int(true.shape[0]),
+        "inputs": list(data.attrs.get("input_names", [])),
         "n_steps": n_steps,
         "dt_model": dt_model,
         "confidence": config.confidence,

@@ -219,6 +219,28 @@ def _phases(doc: Document, ctx: SystemContext) -> None:
         )
 
 
+def _inputs_paragraph(doc: Document, ctx: SystemContext) -> None:
+    """What the inputs were and which models used them (EDMDc / a learned B)."""
+    exc = ctx.data.attrs["params"].get("excitation") or {}
+    units = ctx.data.attrs.get("input_units", [])
+    bounds = ", ".join(
+        f"|{n}| <= {b:g} {u}" for n, b, u in
+        zip(ctx.summary.inputs, exc.get("u_max", []), units, strict=False)
+    )
+    with_b = [r.name for r in ctx.results if r.metrics.n_input]
+    without = [r.name for r in ctx.results if not r.metrics.n_input]
+    hold = exc.get("hold_range", ["?", "?"])
+    doc.paragraph(
+        f"Every trajectory of this entry is driven by a random piecewise-constant input "
+        f"({bounds}; levels held {hold[0]}-{hold[1]} s), recorded as u and replayed in every "
+        f"rollout: z_(t+1) = K z_t + B u_t. Models with a B (EDMDc on their dictionary; the "
+        f"deep models learn B with their lift in eq. (4), and with refit on, as here by "
+        f"default, [K B] is refitted by least squares on the learned lift): "
+        f"{', '.join(with_b) or 'none'}. Models that ignore the input (what knowing it is "
+        f"worth): {', '.join(without) or 'none'}."
+    )
+
+
 def _entry_section(doc: Document, ctx: SystemContext) -> None:
     section = SYSTEM_SECTIONS.get(ctx.module)
     if section is not None:
@@ -229,6 +251,8 @@ def _entry_section(doc: Document, ctx: SystemContext) -> None:
     doc.heading("Prediction error (Fig. 7)", 3)
     s = ctx.summary
     assert s is not None
+    if s.inputs:
+        _inputs_paragraph(doc, ctx)
     units = ctx.results[0].metrics.pose_units
     panels = [(f"err_{p}", f"{p} error ({units[p]})") for p in s.pose_states]
     panels.append(("pose_nrmse", "pose normalised RMS (-)"))
@@ -284,7 +308,8 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
             doc.paragraph(loaded)
         else:
             _entry_section(doc, loaded)
-        control_section(doc, params, data_dir, entry)
+        if entry in params.top.control:
+            control_section(doc, params, data_dir, entry)
     _sweeps(doc, data_dir)
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_file_atomic(html_path, doc.to_html())

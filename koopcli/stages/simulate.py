@@ -106,7 +106,8 @@ def run(
     n_train, n_val = config.n_train, config.n_val
     n_traj, n_steps, n_state = n_train + n_val, int(t.size), sim.n_state
     # x dominates; refuse what cannot fit before starting a cluster or compiling anything
-    check_disk(out, estimate_bytes(n_traj, n_steps, n_state))
+    n_input = sim.n_input if config.excitation is not None else 0
+    check_disk(out, estimate_bytes(n_traj, n_steps, n_state + n_input))
     rows = chunk_rows(n_steps, n_state, drops_per_chunk or DROPS_PER_CHUNK)
     chunks = plan(n_train, n_val, rows)
     job = ChunkJob(module, config, params.seed, t)
@@ -123,6 +124,9 @@ def run(
             for split, n in sizes.items():
                 writer.put(f"{split}/t", t)
                 writer.create(f"{split}/x", (n, n_steps, n_state), np.float64, chunk_rows=rows)
+                if schema.n_input:
+                    writer.create(f"{split}/u", (n, n_steps - 1, schema.n_input), np.float64,
+                                  chunk_rows=rows)
                 for name, dtype in schema.per_sample.items():
                     writer.create(f"{split}/{name}", (n, n_steps), dtype, finite=False,
                                   chunk_rows=rows)
@@ -145,6 +149,8 @@ def run(
                     "params": dump(config),
                     "seed": params.seed,
                     "system_attrs": sim.attrs(),
+                    **({"input_names": list(sim.input_names),
+                        "input_units": list(sim.input_units)} if schema.n_input else {}),
                     "fingerprint": simulation_fingerprint(params, entry),
                 },
                 per_sample=schema.per_sample, per_trajectory=schema.per_trajectory,

@@ -77,8 +77,8 @@ def run(
     config = params.model_config_for(entry, model)
     stride = params.stride(entry)
     # EDMD-family fits read the training set chunk by chunk (memory of the lift, not of
-    # the data) and give the in-memory fit bit for bit
-    chunked = spec.estimator.chunked
+    # the data) and give the in-memory fit bit for bit; a deep model does when asked
+    chunked = spec.estimator.chunked or bool(getattr(config, "stream_from_zarr", False))
     data = read_trajectories(trajectories, entry, lazy=chunked)
     check_trajectories(params, entry, data)
     inputs: dict[str, str] = {"trajectories": data.fingerprint}
@@ -91,7 +91,10 @@ def run(
         rbf_members = list(rbf_set.members)
         inputs["rbf"] = rbf_set.fingerprint
     replicates = len(rbf_members) if spec.uses_rbf else int(getattr(config, "replicates", 1))
-    split = data.train.strided(stride)
+    try:
+        split = data.train.strided(stride)
+    except ValueError as exc:
+        raise KoopError(f"train.{entry}.stride: {exc}") from None
     n_traj, n_steps, _ = split.shape
     if n_steps < 2:
         raise KoopError(f"train.{entry}.stride={stride} leaves fewer than 2 samples per "
@@ -100,15 +103,18 @@ def run(
     if chunked:
         train = split.training_set()
     else:
-        train = TrainingSet(split.x, split.length(), sim.focus_mask(split.x, split.per_sample))
+        train = TrainingSet(split.x, split.length(), sim.focus_mask(split.x, split.per_sample),
+                            u=split.u)
     if train.n_pairs() == 0:
         raise KoopError(f"train.{entry}.stride={stride} leaves no consecutive pairs inside the "
                         f"task windows; lower it")
     device = resolve_device(config.device) if spec.deep else "cpu"
     fp = fingerprint("train", entry, model, params.seed, stride, dump(config), inputs)
     estimator = spec.estimator(config)
+    with_inputs = f", {train.n_input} input(s)" if train.n_input else ""
     say(f"train {model} on {entry}: {n_traj} trajectories, {train.n_pairs()} pairs "
-        f"in the task windows (stride {stride}), {replicates} member(s), device {device}")
+        f"in the task windows (stride {stride}){with_inputs}, {replicates} member(s), "
+        f"device {device}")
     members, histories, infos, timings = [], [], [], []
     started = time.perf_counter()
     workdir = out.with_name(f".{out.name}.checkpoint")

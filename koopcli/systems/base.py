@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+
+from koopcli.systems.excitation import ExcitationConfig
 
 ProgressCallback = Callable[[int], None]
 """Called with the number of trajectories just finished."""
@@ -41,6 +43,19 @@ class SimulationConfig(BaseModel):
     dt: float = Field(0.01, gt=0, description="output sample interval, s")
     rtol: float = Field(1e-8, gt=0, lt=1, description="integrator relative tolerance")
     atol: float = Field(1e-10, gt=0, description="integrator absolute tolerance")
+    excitation: ExcitationConfig | None = Field(
+        None,
+        description="random piecewise-constant inputs recorded as u with the trajectories "
+        "(systems that take an input); null: the autonomous system",
+    )
+
+    @model_serializer(mode="wrap")
+    def _autonomous_as_before(self, handler: Any) -> dict[str, Any]:
+        # an entry without inputs dumps (and fingerprints) exactly as before they existed
+        out = handler(self)
+        if out.get("excitation", 0) is None:
+            out.pop("excitation")
+        return out
 
     @model_validator(mode="after")
     def _dt_fits_duration(self) -> SimulationConfig:
@@ -80,12 +95,39 @@ class System(ABC):
     state_units: ClassVar[tuple[str, ...]]
     Config: ClassVar[type[SimulationConfig]]
 
+    input_names: ClassVar[tuple[str, ...]] = ()
+    """Inputs the system takes (empty: autonomous only)."""
+    input_units: ClassVar[tuple[str, ...]] = ()
+
     def __init__(self, config: SimulationConfig) -> None:
         self.config = config
+        exc = config.excitation
+        if exc is not None and len(exc.u_max) != len(self.input_names):
+            takes = ", ".join(self.input_names) or "no input"
+            raise ValueError(
+                f"excitation.u_max has {len(exc.u_max)} bound(s) but the {self.name} system "
+                f"takes {takes}"
+            )
 
     @property
     def n_state(self) -> int:
         return len(self.state_names)
+
+    @property
+    def n_input(self) -> int:
+        return len(self.input_names)
+
+    def simulate_with_input(
+        self,
+        x0: np.ndarray,
+        t: np.ndarray,
+        u: np.ndarray,
+        progress: ProgressCallback | None = None,
+    ) -> SimulationResult:
+        """Integrate each row of ``x0`` (n_traj, n_state) under the zero-order-hold inputs
+        ``u`` (n_traj, n_steps - 1, n_input), ``u[i, j]`` acting on ``[t_j, t_{j+1})``; an
+        all-zero ``u`` gives :meth:`simulate`'s bytes."""
+        raise NotImplementedError(f"the {self.name} system takes no input")
 
     @abstractmethod
     def sample_initial_states(self, n: int, rng: np.random.Generator) -> np.ndarray:

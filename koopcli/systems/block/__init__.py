@@ -25,7 +25,7 @@ from koopcli.systems.base import (
     SimulationResult,
     System,
 )
-from koopcli.systems.block.excitation import random_excitation
+from koopcli.systems.excitation import random_excitation
 
 __all__ = ["BlockConfig", "SlidingBlock", "StribeckFriction", "random_excitation"]
 
@@ -140,6 +140,8 @@ class SlidingBlock(System):
     state_units: ClassVar[tuple[str, ...]] = ("m", "m/s")
     Config: ClassVar[type[SimulationConfig]] = BlockConfig
     pose: ClassVar[tuple[ReportedState, ...]] = (ReportedState(0, "mm", 1e3),)
+    input_names: ClassVar[tuple[str, ...]] = ("u",)
+    input_units: ClassVar[tuple[str, ...]] = ("N",)
     config: BlockConfig
 
     def __init__(self, config: BlockConfig) -> None:
@@ -265,6 +267,25 @@ class SlidingBlock(System):
                 out[i, a + lo : b + 1] = seg[lo:]
                 state = seg[-1]
         return out
+
+    def simulate_with_input(
+        self,
+        x0: np.ndarray,
+        t: np.ndarray,
+        u: np.ndarray,
+        progress: ProgressCallback | None = None,
+    ) -> SimulationResult:
+        """:meth:`simulate_input` with ``u`` (n_traj, n_steps - 1, 1) N, as a result."""
+        u = np.asarray(u, dtype=np.float64)
+        if u.ndim != 3 or u.shape[-1] != 1:
+            raise ValueError(f"u has shape {u.shape}; the block takes (n_traj, n_steps - 1, 1)")
+        x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
+        out = np.empty((x0.shape[0], np.asarray(t).size, 2))
+        for i in range(x0.shape[0]):
+            out[i] = self.simulate_input(x0[i : i + 1], t, u[i : i + 1, :, 0])[0]
+            if progress is not None:
+                progress(1)
+        return SimulationResult(t=np.asarray(t, dtype=np.float64), x=out)
 
     def step(self, x: np.ndarray, u: float, dt: float) -> np.ndarray:
         """The state (2,) after ``dt`` s from ``x`` (2,) under the constant force ``u`` (N):

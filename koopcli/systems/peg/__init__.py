@@ -3,10 +3,10 @@
 ``system`` (the :class:`Peg` and its params), ``geometry`` (shape and physics slots),
 ``contact`` (contact kinematics and forces, the right-hand side ``rhs``), ``jacobian``
 (its analytic Jacobian ``rhs_jacobian``), ``rodas`` (the Rosenbrock integrator of one
-drop), ``flight`` (exact free flight),
-``integrate`` (many drops on all cores, and the scipy reference path), ``metrics``
-(contact labels, two-point contact, energy), ``task`` (the study's task windows and
-outcomes), ``outcomes`` (phases). The names below are the package's public surface;
+drop), ``flight`` (exact free flight), ``forcing`` (one drop under a zero-order-hold
+input force), ``integrate`` (many drops on all cores, and the scipy reference path),
+``metrics`` (contact labels, two-point contact, energy), ``task`` (the study's task
+windows and outcomes), ``outcomes`` (phases). The names below are the package's public surface;
 the compiled kernels that the modules share are public in their modules.
 """
 

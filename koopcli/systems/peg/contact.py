@@ -24,7 +24,8 @@ are off). The potential is a sum of ``(k/2) * delta**2`` terms:
 The normal force ``N = max(0, k delta + c ddelta)`` (Kelvin-Voigt) or
 ``max(0, k delta (1 + alpha ddelta))`` (Hunt-Crossley) never pulls; friction
 ``-mu N tanh(v_slip / v_eps)`` along the tangent is regularised so the right-hand side
-stays continuous. Both act at the contact point on the peg.
+stays continuous. Both act at the contact point on the peg. An input force
+``(P_FX, P_FY)`` (physics slots, N) acts at the centre of mass.
 
 State ``y = (x, y, theta, xdot, ydot, thetadot)`` (m, m, rad, m/s, m/s, rad/s).
 """
@@ -53,6 +54,8 @@ from koopcli.systems.peg.geometry import (
     G_W,
     G_YC,
     P_C,
+    P_FX,
+    P_FY,
     P_G,
     P_HC,
     P_I,
@@ -307,8 +310,9 @@ def rhs(g, p, y, out):
     out[0] = vx
     out[1] = vy
     out[2] = om
-    out[3] = fx / p[P_M]
-    out[4] = fy / p[P_M] - p[P_G]
+    # The input force acts at the centre of mass: no moment.
+    out[3] = (fx + p[P_FX]) / p[P_M]
+    out[4] = (fy + p[P_FY]) / p[P_M] - p[P_G]
     out[5] = tq / p[P_I]
 
 

@@ -24,7 +24,8 @@ about ``sqrt(2 r_C d)`` (0.05-0.3 mm for d = 1e-6 to 5e-5 m) from it, hence the 
 of 0.2 mm.
 
 The numba kernels read these parameters from flat float64 arrays; the ``G_*`` and
-``P_*`` constants are the slots.
+``P_*`` constants are the slots. The physics array also carries the input force
+``(P_FX, P_FY)`` at the centre of mass, constant over one integration (zero-order hold).
 """
 
 from __future__ import annotations
@@ -66,7 +67,14 @@ P_HC = 5  # s/m (Hunt-Crossley)
 P_MU = 6
 P_VEPS = 7  # m/s
 P_G = 8  # m/s^2
-P_N = 9
+P_FX = 9  # N, input force at the centre of mass, held over a segment (see below)
+P_FY = 10  # N
+P_N = 11
+
+# No input force is stored as -0.0, the exact additive identity (x + -0.0 == x for every
+# x, -0.0 included; +0.0 would turn a -0.0 velocity into +0.0): the forced kernels then
+# do the very same arithmetic as without an input, bit for bit.
+NO_FORCE = -0.0
 
 _MODEL_CODES: dict[str, int] = {"kelvin_voigt": 0, "hunt_crossley": 1}
 
@@ -253,7 +261,18 @@ class PegPhysics:
         p[P_MU] = self.friction_coefficient
         p[P_VEPS] = self.friction_velocity
         p[P_G] = self.gravity
+        p[P_FX] = NO_FORCE
+        p[P_FY] = NO_FORCE
         return p
+
+
+def with_input_force(p: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """A copy of the physics array ``p`` (P_N,) with the input force ``(fx, fy)``, N,
+    acting at the centre of mass (a zero component stored as :data:`NO_FORCE`)."""
+    q = np.array(p, dtype=np.float64)
+    q[P_FX] = fx if fx != 0.0 else NO_FORCE
+    q[P_FY] = fy if fy != 0.0 else NO_FORCE
+    return q
 
 
 def _arc(cx: float, cy: float, r: float, a0: float, a1: float, n: int) -> np.ndarray:

@@ -40,6 +40,8 @@ from koopcli.systems.peg.geometry import (
     G_RC,
     G_W,
     P_C,
+    P_FX,
+    P_FY,
     P_G,
     P_HC,
     P_I,
@@ -269,6 +271,7 @@ def rhs_jacobian(g, p, y, f, jac):
     f[0] = vx
     f[1] = vy
     f[2] = om
-    f[3] = fx_all * inv_m
-    f[4] = fy_all * inv_m - p[P_G]
+    # The input force is constant in the state: it enters f, not the Jacobian.
+    f[3] = (fx_all + p[P_FX]) * inv_m
+    f[4] = (fy_all + p[P_FY]) * inv_m - p[P_G]
     f[5] = tq_all * inv_i

@@ -236,6 +236,9 @@ class Peg(System):
     name: ClassVar[str] = "peg"
     state_names: ClassVar[tuple[str, ...]] = ("x", "y", "theta", "xdot", "ydot", "thetadot")
     state_units: ClassVar[tuple[str, ...]] = ("m", "m", "rad", "m/s", "m/s", "rad/s")
+    input_names: ClassVar[tuple[str, ...]] = ("Fx", "Fy")
+    """Horizontal and vertical force at the centre of mass (a gripper guiding the peg)."""
+    input_units: ClassVar[tuple[str, ...]] = ("N", "N")
     Config: ClassVar[type[SimulationConfig]] = PegConfig
     pose: ClassVar[tuple[ReportedState, ...]] = (
         ReportedState(0, "mm", 1e3),
@@ -314,21 +317,88 @@ class Peg(System):
             ``per_trajectory["insertion_depth"]`` float64 (n_traj,), m, NaN without a
             two-point contact; ``per_trajectory["inserted"]`` bool (n_traj,).
         """
+        x0, t = self._check_grid(x0, t)
+        return self._result(t, self._integrate(x0, t, None, progress))
+
+    def simulate_with_input(
+        self,
+        x0: np.ndarray,
+        t: np.ndarray,
+        u: np.ndarray,
+        progress: ProgressCallback | None = None,
+    ) -> SimulationResult:
+        """Integrate each drop under a zero-order-hold force at the centre of mass.
+
+        Parameters
+        ----------
+        x0 : ndarray, shape (n_traj, 6)
+            Initial states.
+        t : ndarray, shape (n_steps,)
+            Increasing output times, s.
+        u : ndarray, shape (n_traj, n_steps - 1, 2)
+            ``(Fx, Fy)``, N, ``u[i, j]`` acting on ``[t_j, t_{j+1})``; the integrator
+            restarts only where the force jumps. An all-zero ``u`` gives
+            :meth:`simulate`'s bytes.
+        progress : callable, optional
+            Called with the number of drops just finished.
+
+        Returns
+        -------
+        SimulationResult
+            As :meth:`simulate`, the labels computed on the forced trajectories.
+        """
+        x0, t = self._check_grid(x0, t)
+        u = self._check_input(u, (x0.shape[0], t.shape[0] - 1, self.n_input))
+        return self._result(t, self._integrate(x0, t, u, progress))
+
+    def step(self, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+        """The state (6,) after ``dt`` s from ``x`` (6,) under the constant force ``u``
+        (2,) N: one zero-order-hold interval of the true simulator, for closed loop."""
+        x0, t = self._check_grid(np.reshape(x, (1, -1)), np.array([0.0, float(dt)]))
+        uu = self._check_input(np.reshape(u, (1, 1, -1)), (1, 1, self.n_input))
+        return self._integrate(x0, t, uu, None)[0, -1]
+
+    @staticmethod
+    def _check_grid(x0: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x0 = np.atleast_2d(np.asarray(x0, dtype=np.float64))
         t = np.asarray(t, dtype=np.float64)
-        if x0.shape[1] != 6:
+        if x0.ndim != 2 or x0.shape[1] != 6:
             raise ValueError(f"x0 must have shape (n_traj, 6), got {x0.shape}")
         if t.ndim != 1 or t.shape[0] < 2 or np.any(np.diff(t) <= 0):
             raise ValueError("t must be an increasing 1-D grid of at least two times")
+        return x0, t
+
+    @staticmethod
+    def _check_input(u: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray:
+        u = np.asarray(u, dtype=np.float64)
+        if u.shape != shape:
+            raise ValueError(
+                f"u has shape {u.shape}; the peg needs {shape} = (n_traj, n_steps - 1, 2): "
+                "one (Fx, Fy) in N per output interval"
+            )
+        if not np.all(np.isfinite(u)):
+            raise ValueError("u holds a NaN or an infinite force")
+        return u
+
+    def _integrate(
+        self,
+        x0: np.ndarray,
+        t: np.ndarray,
+        u: np.ndarray | None,
+        progress: ProgressCallback | None,
+    ) -> np.ndarray:
+        """States (n_traj, n_steps, 6) from the configured integrator; ``u`` None: no input."""
         cfg = self.config
         g = self.geometry.as_array()
         p = self.physics.as_array(self.geometry)
         atol = np.array([cfg.atol] * 3 + [cfg.velocity_atol] * 3)
         if cfg.integrator == "fast":
-            x = integrate_fast(g, p, x0, t, cfg.rtol, atol, progress)
-        else:
-            method = {"lsoda": "LSODA", "radau": "Radau"}[cfg.integrator]
-            x = integrate_reference(g, p, x0, t, method, cfg.rtol, atol, progress)
+            return integrate_fast(g, p, x0, t, cfg.rtol, atol, progress, u=u)
+        method = {"lsoda": "LSODA", "radau": "Radau"}[cfg.integrator]
+        return integrate_reference(g, p, x0, t, method, cfg.rtol, atol, progress, u=u)
+
+    def _result(self, t: np.ndarray, x: np.ndarray) -> SimulationResult:
+        """Trajectories with their contact labels and per-drop outcomes."""
         return SimulationResult(
             t=t,
             x=x,
