@@ -197,9 +197,11 @@ train:                       # only what the study sets; `koop params train.<ent
     rbf_uniform: {}
     dkn:                     # the paper's 1000-observable block DKN
       n_observables: 1000
+      windows_per_epoch: 2048
+      max_epochs: 8          # ~10 s per epoch at 1000 observables on 2 cores: the budget
+    combined:                # 200 learned observables (Table I) + the RBF set, gamma_rbf 0.1
       windows_per_epoch: 4096
-      max_epochs: 12         # ~10-20 s per epoch at 1000 observables on 2 cores: the budget
-    combined: {}             # 200 learned observables (Table I) + the RBF set, gamma_rbf 0.1
+      max_epochs: 12
   block_u:                   # with inputs: EDMD fits [K B] (EDMDc), the deep models learn B
     stride: 1                # inputs are held one output interval: stride 1
     freeze: {}               # no B: the state held whatever the force
@@ -252,8 +254,8 @@ train:                       # only what the study sets; `koop params train.<ent
     rbf: {}
     rbf_large: {ridge: 1.0e-8}
     rbf_uniform: {}
-    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 10}
-    combined: {windows_per_epoch: 4096, max_epochs: 10}
+    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 6}
+    combined: {windows_per_epoch: 4096, max_epochs: 6}
 
 control:                     # Koopman MPC through contact, closed loop on the true block
   block_u:                   # `koop params control.block_u` lists every setting

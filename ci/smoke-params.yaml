@@ -1,17 +1,14 @@
 # Smoke-sized study for CI (.ci/run): every stage of dvc.yaml on both systems, in minutes
-# (the peg_wide variant and the rbf_large/rbf_uniform sets run the same code paths).
+# (the autonomous block, peg_wide and peg_u entries and the rbf_large/rbf_uniform sets run the
+# same code paths as block_u and peg).
 seed: 0
-systems: {block: block, block_u: block, peg: peg}
+systems: {block_u: block, peg: peg}   # block_u: the block's code paths plus inputs and control
 models: [freeze, dmd, knn, poly, dkn]
 rbf_models: [rbf, combined]
 simulate:
-  block: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01}
   block_u: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01, excitation: {u_max: [9.81]}}
   peg: {n_train: 10, n_val: 4, duration: 0.2, dt: 1.0e-4}
 cluster_rbf:
-  block:
-    rbf: {n_centers: 20, eps: 0.6, placement: kmeans, kmeans_n_init: 1}
-    combined: {n_centers: 8, eps: nearest, placement: kmeans, kmeans_n_init: 1}
   block_u:
     rbf: {n_centers: 20, eps: 0.6, placement: kmeans, kmeans_n_init: 1}
     combined: {n_centers: 8, eps: nearest, placement: kmeans, kmeans_n_init: 1}
@@ -20,17 +17,6 @@ cluster_rbf:
     combined: {n_centers: 8, eps: nearest, placement: contact, kmeans_n_init: 1,
                replicates: 2}
 train:
-  block:
-    stride: 1
-    freeze: {}
-    dmd: {}
-    knn: {k: 2}
-    poly: {degree: 3}
-    rbf: {ridge: 1.0e-10}
-    dkn: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
-          batch_size: 32, device: cpu}
-    combined: {n_observables: 4, hidden_widths: [8], k: 3, max_epochs: 2, windows_per_epoch: 64,
-               batch_size: 32, device: cpu}
   block_u:
     stride: 1
     freeze: {}

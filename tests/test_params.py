@@ -112,9 +112,10 @@ def test_dvc_exp_run_set_reaches_every_key(path: Path, tmp_path: Path) -> None:
     assert load_params(copy_path).resolved() == load_params(path).resolved()
     # and a changed value arrives where the stage reads it
     copy_path.write_text(path.read_text())
-    apply_overrides(copy_path, ["+train.block.dkn.lr=0.0003", "evaluate.n_boot=321"])
+    entry = next(iter(raw["systems"]))
+    apply_overrides(copy_path, [f"+train.{entry}.dkn.lr=0.0003", "evaluate.n_boot=321"])
     changed = load_params(copy_path)
-    assert changed.model_config_for("block", "dkn").lr == 0.0003
+    assert changed.model_config_for(entry, "dkn").lr == 0.0003
     assert changed.evaluate.n_boot == 321
 
 

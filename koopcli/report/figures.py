@@ -145,6 +145,10 @@ def eigenvalues(spectra: Mapping[str, np.ndarray], title: str) -> Figure:
     return fig
 
 
+MAX_SCATTER = 50_000
+"""Most training samples one scatter plot draws."""
+
+
 def samples_and_centres(
     samples: np.ndarray,
     centre_sets: Mapping[str, np.ndarray],
@@ -152,8 +156,12 @@ def samples_and_centres(
     axis_labels: tuple[str, str],
     title: str,
 ) -> Figure:
-    """Training samples (2-D projection) with RBF centre sets drawn over them (Fig. 5)."""
+    """Training samples (2-D projection) with RBF centre sets drawn over them (Fig. 5).
+
+    At most ``MAX_SCATTER`` samples are drawn, evenly strided (the peg has millions; the
+    picture is the same and the report renders in seconds)."""
     i, j = axes_idx
+    samples = samples[:: max(1, samples.shape[0] // MAX_SCATTER)]
     fig, ax = plt.subplots(figsize=(6, 4.5))
     ax.scatter(samples[:, i], samples[:, j], s=1, color="tab:red", alpha=0.25, label="training")
     markers = ("x", "+", ".", "^", "s")
@@ -163,7 +171,7 @@ def samples_and_centres(
     ax.set_xlabel(axis_labels[0])
     ax.set_ylabel(axis_labels[1])
     ax.set_title(title)
-    ax.legend(fontsize=8, markerscale=1.5)
+    ax.legend(fontsize=8, markerscale=1.5, loc="upper right")
     fig.tight_layout()
     return fig
 
