@@ -101,7 +101,7 @@ def main() -> None:
     xv = block.sample_initial_states(20, rng)
     uv = random_excitation(20, n_steps_train, DT, u_max, rng)
     Xv = block.simulate_input(xv, t, uv)
-    P = model.predict(xv, uv)
+    P = model.rollout(xv, uv.shape[1], uv[..., None])
     pred = {
         h: float(np.sqrt(np.mean((P[:, : h + 1, 0] - Xv[:, : h + 1, 0]) ** 2)))
         for h in (30, 100, n_steps_train)

@@ -16,8 +16,9 @@ from koopcli.control import (
     tracking_metrics,
     tune_pid,
 )
-from koopcli.control.edmdc import ControlledKoopman, fit_edmdc
+from koopcli.control.edmdc import fit_edmdc
 from koopcli.control.metrics import constraint_violations, rms_error, settle_time
+from koopcli.models import LinearKoopman
 from koopcli.observables import state_lift
 from koopcli.observables.identity import IdentityLift
 from koopcli.systems.block import BlockConfig, SlidingBlock, random_excitation
@@ -116,9 +117,10 @@ def test_edmdc_recovers_a_linear_system_exactly() -> None:
     model = fit_edmdc(IdentityLift(3), x, u, ridge=0.0)
     np.testing.assert_allclose(model.K, A, atol=1e-10)
     np.testing.assert_allclose(model.B, B, atol=1e-10)
-    np.testing.assert_allclose(model.predict(x[:, 0], u), x, atol=1e-9)
-    back = ControlledKoopman.from_arrays(model.to_arrays(), model.attrs())
+    np.testing.assert_allclose(model.rollout(x[:, 0], x.shape[1] - 1, u), x, atol=1e-9)
+    back = LinearKoopman.from_arrays(model.to_arrays(), model.attrs())
     np.testing.assert_array_equal(back.K, model.K)
+    np.testing.assert_array_equal(back.B, model.B)
 
 
 def test_edmdc_on_the_state_lift_holds_an_affine_input_map() -> None:
@@ -139,10 +141,10 @@ def test_edmdc_on_the_state_lift_holds_an_affine_input_map() -> None:
 # -- MPC on a known double integrator -----------------------------------------------------
 
 
-def double_integrator(dt: float = 0.05) -> ControlledKoopman:
+def double_integrator(dt: float = 0.05) -> LinearKoopman:
     K = np.array([[1.0, dt], [0.0, 1.0]])
     B = np.array([[0.5 * dt * dt], [dt]])
-    return ControlledKoopman(K, B, np.eye(2), IdentityLift(2))
+    return LinearKoopman(K, np.eye(2), IdentityLift(2), B)
 
 
 def di_plant(dt: float = 0.05):

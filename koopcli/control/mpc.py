@@ -28,7 +28,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from koopcli.control.edmdc import ControlledKoopman
+from koopcli.control.edmdc import controlled
+from koopcli.models.base import LinearKoopman
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,8 @@ def _solver_settings(eps: float, max_iter: int) -> dict:
 
 
 class KoopmanMPC:
-    """Receding-horizon linear MPC on ``(K, B, C, lift)``; one OSQP problem for the run.
+    """Receding-horizon linear MPC on a :class:`LinearKoopman` with ``B`` (``K``, ``B``,
+    ``C``, ``lift``); one OSQP problem for the run.
 
     ``control(x, target)`` lifts the measured state, updates the QP, solves it warm and
     returns the first input. ``last_solve_s`` is the wall time of that whole call (lift,
@@ -67,7 +69,7 @@ class KoopmanMPC:
 
     def __init__(
         self,
-        model: ControlledKoopman,
+        model: LinearKoopman,
         horizon: int,
         weights: MPCWeights,
         u_max: float | np.ndarray,
@@ -79,7 +81,7 @@ class KoopmanMPC:
     ) -> None:
         if horizon < 1:
             raise ValueError(f"horizon={horizon} must be at least 1 step")
-        self.model = model
+        self.model = controlled(model)
         self.N = int(horizon)
         self.form = form
         self.C = model.C if output_rows is None else model.C[np.asarray(output_rows)]

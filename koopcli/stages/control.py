@@ -33,7 +33,6 @@ from scipy import stats
 from koopcli.control import PID, BlockNMPC, KoopmanMPC, MPCWeights, run_many, tune_pid
 from koopcli.control.closed_loop import ClosedLoopRun
 from koopcli.control.config import ControlConfig
-from koopcli.control.edmdc import ControlledKoopman, from_linear
 from koopcli.control.metrics import tracking_metrics
 from koopcli.errors import ParamsError
 from koopcli.io.artefacts import (  # noqa: F401 - path helpers re-exported for callers
@@ -101,7 +100,7 @@ def controller_name(model: str) -> str:
 
 
 def load_models(params: Params, entry: str, cfg: ControlConfig, data_dir: Path,
-                data: TrajectorySet) -> tuple[dict[str, ControlledKoopman], dict[str, str]]:
+                data: TrajectorySet) -> tuple[dict[str, LinearKoopman], dict[str, str]]:
     """Member 0 of each of ``cfg.models``, checked current for the trajectories ``data``
     and to have an input matrix, and each model artefact's fingerprint."""
     out, fingerprints = {}, {}
@@ -112,7 +111,7 @@ def load_models(params: Params, entry: str, cfg: ControlConfig, data_dir: Path,
         if not isinstance(member, LinearKoopman) or member.B is None:
             raise ParamsError(f"control.{entry}.models: {name!r} has no input matrix B "
                               "(a yardstick that ignores the input); name a Koopman model")
-        out[name] = from_linear(member)
+        out[name] = member
         fingerprints[name] = str(loaded.attrs["fingerprint"])
     return out, fingerprints
 
@@ -140,11 +139,11 @@ def draw_tasks(
     return starts, targets, inside
 
 
-def open_loop_error(model: ControlledKoopman, x: np.ndarray, u: np.ndarray, horizon: int
+def open_loop_error(model: LinearKoopman, x: np.ndarray, u: np.ndarray, horizon: int
                     ) -> dict[str, float]:
     """RMS position error (m) of the model's prediction from each trajectory's first state:
     over steps 1..horizon, at the horizon, and over the whole trajectory."""
-    err = model.predict(x[:, 0], u)[..., 0] - x[..., 0]
+    err = model.rollout(x[:, 0], x.shape[1] - 1, u)[..., 0] - x[..., 0]
     h = min(horizon, err.shape[1] - 1)
     return {
         "horizon_steps": h,
