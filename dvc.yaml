@@ -95,6 +95,32 @@ stages:
       - data/${item.system}/plots/${item.model}_train.csv:
           cache: false
 
+  train-ms:                  # <model>_ms: the one-step fit of <model> refined on rollouts
+    matrix:
+      system: ${systems}
+      base: ${multistep}
+    cmd: koop train --system ${item.system} --model ${item.base}_ms
+    deps:
+      - data/${item.system}/trajectories.zarr
+      - data/${item.system}/models/${item.base}.zarr
+      - koopcli/models
+      - koopcli/observables
+      - koopcli/stages/train.py
+      - koopcli/stages/freshness.py
+      - koopcli/io
+      - koopcli/params.py
+      - koopcli/seeding.py
+    params:
+      - seed
+      - train.${item.system}.stride
+      - train.${item.system}.${item.base}
+      - train.${item.system}.${item.base}_ms
+    outs:
+      - data/${item.system}/models/${item.base}_ms.zarr
+    plots:
+      - data/${item.system}/plots/${item.base}_ms_train.csv:
+          cache: false
+
   evaluate:
     foreach: ${systems}
     do:
@@ -110,14 +136,17 @@ stages:
         - koopcli/systems/excitation.py
         - koopcli/systems/${item}
         - koopcli/stages/evaluate.py
+        - koopcli/stages/measured.py
         - koopcli/stages/freshness.py
         - koopcli/metrics_schema.py
         - koopcli/io
         - koopcli/params.py
+        - koopcli/seeding.py
       params:
         - seed
         - models
         - rbf_models
+        - multistep
         - evaluate
         - train.${key}
       outs:
@@ -151,6 +180,7 @@ stages:
       - systems.block_u
       - models
       - rbf_models
+      - multistep
       - simulate.block_u
       - train.block_u
       - control.block_u
@@ -179,6 +209,7 @@ stages:
       - systems
       - models
       - rbf_models
+      - multistep
       - evaluate
       - train                # each entry's stride (staleness of its evaluation)
       - control

@@ -8,12 +8,15 @@ systems:                     # study entry -> system module (koopcli/systems)
   block_u: block             # the block driven by a random force u: EDMDc, DKN with B
   peg: peg                   # peg on the chamfer in the paper's regime (sec. V)
   peg_u: peg                 # the peg under a recorded random force at its centre of mass
-  peg_wide: peg              # stress case: today's wide task (long drops, any tilt)
-models: [freeze, dmd, knn, poly, dkn]          # models that lift without an RBF set
+models: [freeze, cv, dmd, knn, knn_state, poly, dkn]          # models that lift without an RBF set
 rbf_models: [rbf, rbf_large, rbf_uniform, combined]   # each lifts with its own RBF set
+multistep: [rbf, poly]       # each adds <model>_ms: its one-step fit refined on rollouts
 
+# simulate.<entry>: the entry's physics, initial box and task window. A variant merges its
+# base (`<<: *peg`) and states only what differs; `koop params simulate.peg_u` prints every
+# resolved key. (`dvc exp run -S` writes a variant's inherited keys out, same values.)
 simulate:
-  block:
+  block: &block
     mass: 1.0                # m, kg
     stiffness: 10.0          # k, N/m (spring to the origin)
     # Simscape "Translational Friction" with F_brk = 0.5 m g, F_c = 0.4 m g: real slide,
@@ -32,26 +35,13 @@ simulate:
     rtol: 1.0e-8
     atol: 1.0e-10
   block_u:                   # the block of `block` under a recorded random force (issue 12)
-    mass: 1.0
-    stiffness: 10.0
-    breakaway_force: 4.905
-    coulomb_force: 3.924
-    viscous_coefficient: 0.5
-    breakaway_velocity: 0.1
-    position_range: [-2.0, 2.0]
-    velocity_range: [-2.0, 2.0]
+    <<: *block
     excitation:              # piecewise-constant force, |u| <= 2 F_brk, recorded as u
       u_max: [9.81]          # N
       hold_range: [0.05, 0.5]  # s
       p_zero: 0.2            # share of zero-force holds: the block also stops and sticks
     n_train: 200
-    n_val: 50
-    duration: 3.0
-    dt: 0.01
-    method: LSODA
-    rtol: 1.0e-8
-    atol: 1.0e-10
-  peg:                       # the paper's regime: small tilts, scored to the first two-point contact
+  peg: &peg                  # the paper's regime: small tilts, scored to the first two-point contact
     peg_width: 0.02          # w, m
     peg_length: 0.06         # L, m
     peg_mass: 0.1            # kg
@@ -85,79 +75,14 @@ simulate:
     rtol: 1.0e-8
     atol: 1.0e-10
     velocity_atol: 1.0e-8
-  peg_wide:                  # stress case: the wide task of the first study (whole drops)
-    peg_width: 0.02          # w, m
-    peg_length: 0.06         # L, m
-    peg_mass: 0.1            # kg
-    clearance: 1.0e-3        # hole width - peg width, m
-    chamfer_width: 5.0e-3    # A to C, horizontal, m
-    chamfer_angle_deg: 50.0  # from the horizontal, deg (paper: 50)
-    radius_c: 1.0e-3         # rounding of the hole edge C (Fig. 4), m
-    radius_a: 1.0e-3         # rounding of the chamfer top A, m
-    hole_depth: 0.04         # m
-    stiffness: 1.0e6         # contact spring k, N/m
-    damping: 200.0           # contact damper c, N s/m
-    contact_model: kelvin_voigt
-    hunt_crossley_damping: 1.5
-    friction_coefficient: 0.4
-    friction_velocity: 1.0e-3     # tanh regularisation slip speed, m/s
-    gravity: 9.81
-    drop_height: [0.002, 0.02]    # landing corner above the chamfer, m
-    landing_fraction: [0.1, 0.9]  # where above the chamfer, C (0) to A (1)
-    tilt_max_deg: 3.0             # initial tilt in +-3 deg (paper)
-    xdot_range: [0.0, 0.0]
-    ydot_range: [0.0, 0.0]
-    thetadot_range: [0.0, 0.0]
-    settle_after_two_point: null  # the whole drop is the task
-    domain_tilt_max_deg: null     # any tilt (10% of drops topple)
-    wedge_slide_max: 5.0e-4       # less downward travel than this in the settle: wedged, m
-    n_train: 300
-    n_val: 60
-    duration: 0.4            # s per drop: runs ~3x past the first two-point contact
-    dt: 1.0e-4               # output interval, s
-    integrator: fast
-    rtol: 1.0e-8
-    atol: 1.0e-10
-    velocity_atol: 1.0e-8
-
   peg_u:                     # the paper's regime under a gripper force (Fx, Fy) at the centre of mass
-    peg_width: 0.02          # w, m
-    peg_length: 0.06         # L, m
-    peg_mass: 0.1            # kg
-    clearance: 1.0e-3        # hole width - peg width, m
-    chamfer_width: 5.0e-3    # A to C, horizontal, m
-    chamfer_angle_deg: 50.0  # from the horizontal, deg (paper: 50)
-    radius_c: 1.0e-3         # rounding of the hole edge C (Fig. 4), m
-    radius_a: 1.0e-3         # rounding of the chamfer top A, m
-    hole_depth: 0.04         # m
-    stiffness: 1.0e6         # contact spring k, N/m
-    damping: 200.0           # contact damper c, N s/m
-    contact_model: kelvin_voigt
-    hunt_crossley_damping: 1.5
-    friction_coefficient: 0.4
-    friction_velocity: 1.0e-3     # tanh regularisation slip speed, m/s
-    gravity: 9.81
-    drop_height: [0.002, 0.02]    # landing corner above the chamfer, m
-    landing_fraction: [0.1, 0.9]  # where above the chamfer, C (0) to A (1)
-    tilt_max_deg: 3.0             # initial tilt in +-3 deg (paper)
-    xdot_range: [0.0, 0.0]
-    ydot_range: [0.0, 0.0]
-    thetadot_range: [0.0, 0.0]
-    settle_after_two_point: 0.005 # task window ends 5 ms after the first two-point contact, s
-    domain_tilt_max_deg: 20.0     # beyond: out of the study's domain (counted, window cut)
-    wedge_slide_max: 5.0e-4       # less downward travel than this in the settle: wedged, m
+    <<: *peg
     excitation:              # piecewise-constant force: guides, never lifts (weight 0.98 N)
       u_max: [0.3, 0.5]      # |Fx|, |Fy|, N
       hold_range: [0.01, 0.05] # s: 4-20 levels per drop
       step_multiple: 5       # levels change on model steps (train.peg_u.stride)
     n_train: 400
     n_val: 80
-    duration: 0.2            # s per drop (the first two-point contact comes at 0.07-0.18 s)
-    dt: 1.0e-4               # output interval, s
-    integrator: fast
-    rtol: 1.0e-8
-    atol: 1.0e-10
-    velocity_atol: 1.0e-8
 cluster_rbf:
   block:
     rbf: {n_centers: 225, eps: 0.6, placement: kmeans, kmeans_n_init: 4}
@@ -179,16 +104,14 @@ cluster_rbf:
     rbf_large: {n_centers: 500, eps: 0.5, placement: contact, kmeans_n_init: 1}
     rbf_uniform: {n_centers: 250, eps: 0.5, placement: uniform}
     combined: {n_centers: 50, eps: nearest, placement: contact}
-  peg_wide:
-    rbf: {n_centers: 250, eps: 2.0, placement: kmeans}
-    rbf_large: {n_centers: 500, eps: 0.5, placement: contact, kmeans_n_init: 1}
-    rbf_uniform: {n_centers: 250, eps: 2.0, placement: uniform}
-    combined: {n_centers: 50, eps: nearest, placement: contact}
-
 train:                       # only what the study sets; `koop params train.<entry>.<model>`
   block:                     # shows every key with its default (sweep one: -S '+key=value')
     stride: 1                # model step = stride * simulate.block.dt
     freeze: {}
+    cv: {}                   # constant velocity: positions advance at the held velocity
+    knn_state: {}            # k = 5 nearest training samples, followed and shifted
+    rbf_ms: {}               # rbf's K (and B) refined on multi-step rollouts
+    poly_ms: {}
     dmd: {}                  # ridge 1e-10 (relative), spectral radius bounded by 1
     knn: {}                  # k = 5 nearest training drops
     poly: {degree: 5}
@@ -205,6 +128,10 @@ train:                       # only what the study sets; `koop params train.<ent
   block_u:                   # with inputs: EDMD fits [K B] (EDMDc), the deep models learn B
     stride: 1                # inputs are held one output interval: stride 1
     freeze: {}               # no B: the state held whatever the force
+    cv: {}                   # constant velocity: positions advance at the held velocity
+    knn_state: {}            # k = 5 nearest training samples, followed and shifted
+    rbf_ms: {}               # rbf's K (and B) refined on multi-step rollouts
+    poly_ms: {}
     dmd: {}
     knn: {}                  # ignores u: the yardstick of what knowing the input is worth
     poly: {degree: 5}
@@ -220,6 +147,10 @@ train:                       # only what the study sets; `koop params train.<ent
   peg:
     stride: 5                # model step 0.5 ms
     freeze: {}
+    cv: {}                   # constant velocity: positions advance at the held velocity
+    knn_state: {}            # k = 5 nearest training samples, followed and shifted
+    rbf_ms: {}
+    poly_ms: {}
     dmd: {}
     knn: {}
     poly: {}                 # degree 3
@@ -237,6 +168,10 @@ train:                       # only what the study sets; `koop params train.<ent
   peg_u:                     # with inputs: EDMDc, and the deep models learn B
     stride: 5
     freeze: {}
+    cv: {}                   # constant velocity: positions advance at the held velocity
+    knn_state: {}            # k = 5 nearest training samples, followed and shifted
+    rbf_ms: {}
+    poly_ms: {}
     dmd: {}
     knn: {}
     poly: {}
@@ -245,18 +180,6 @@ train:                       # only what the study sets; `koop params train.<ent
     rbf_uniform: {}
     dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 6}   # one seed: budget
     combined: {windows_per_epoch: 4096, max_epochs: 6}
-  peg_wide:
-    stride: 5
-    freeze: {}
-    dmd: {}
-    knn: {}
-    poly: {}
-    rbf: {}
-    rbf_large: {ridge: 1.0e-8}
-    rbf_uniform: {}
-    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 6}
-    combined: {windows_per_epoch: 4096, max_epochs: 6}
-
 control:                     # Koopman MPC through contact, closed loop on the true block
   block_u:                   # `koop params control.block_u` lists every setting
     models: [rbf, rbf_large, combined]  # one Koopman MPC per model trained on block_u's inputs

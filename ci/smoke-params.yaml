@@ -3,8 +3,9 @@
 # same code paths as block_u and peg).
 seed: 0
 systems: {block_u: block, peg: peg}   # block_u: the block's code paths plus inputs and control
-models: [freeze, dmd, knn, poly, dkn]
+models: [freeze, cv, dmd, knn, knn_state, poly, dkn]
 rbf_models: [rbf, combined]
+multistep: [rbf, poly]
 simulate:
   block_u: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01, excitation: {u_max: [9.81]}}
   peg: {n_train: 10, n_val: 4, duration: 0.2, dt: 1.0e-4}
@@ -20,6 +21,10 @@ train:
   block_u:
     stride: 1
     freeze: {}
+    cv: {}
+    knn_state: {k: 2}
+    rbf_ms: {max_iters: 2, n_drops: 8}
+    poly_ms: {max_iters: 2, n_drops: 8}
     dmd: {}
     knn: {k: 2}
     poly: {degree: 3}
@@ -31,6 +36,10 @@ train:
   peg:
     stride: 5
     freeze: {}
+    cv: {}
+    knn_state: {k: 2}
+    rbf_ms: {max_iters: 2, n_drops: 8}
+    poly_ms: {max_iters: 2, n_drops: 8}
     dmd: {}
     knn: {k: 2}
     poly: {degree: 2}

@@ -188,16 +188,23 @@ def train(
     rbf: PathOpt = None,
     out: PathOpt = None,
     history: PathOpt = None,
+    base: PathOpt = None,
 ) -> None:
-    """Fit a model (one member per replicate) -> data/<entry>/models/<model>.zarr."""
+    """Fit a model (one member per replicate) -> data/<entry>/models/<model>.zarr.
+
+    A multi-step model ``<base>_ms`` starts from ``<base>``'s artefact (``--base``,
+    default data/<entry>/models/<base>.zarr)."""
     from koopcli.io import artefacts as a
     from koopcli.models import get_model
     from koopcli.stages import train as stage
 
     p = _load(params, system, model)
     out = out or a.model_path(data_dir, system, model)
-    if rbf is None and get_model(model).uses_rbf:
+    spec = get_model(model)
+    if rbf is None and spec.uses_rbf:
         rbf = a.rbf_path(data_dir, system, model)
+    if base is None and spec.refines is not None:
+        base = a.model_path(data_dir, system, spec.refines)
     with _writing(out):  # the checkpoint beside ``out`` too
         s = stage.run(
             p,
@@ -208,6 +215,7 @@ def train(
             out,
             history or a.history_path(data_dir, system, model),
             a.timing_path(data_dir, system, f"train-{model}"),
+            base,
         )
     radius = ", ".join("n/a" if r is None else f"{r:.4f}" for r in s["spectral_radius"])
     print(f"wrote {out}: {s['members']} member(s), lifted dimension {s['n_lift']}, spectral "

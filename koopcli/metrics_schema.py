@@ -38,6 +38,11 @@ class Interval(_Strict):
     seed_std: float | None
     n_drops: int
     n_diverged: int
+    n_seeds: int = 1
+    """Training seeds (members) averaged per drop."""
+    seeds_sampled: bool = False
+    """The interval holds the seed spread (a two-level bootstrap over seeds and drops); else
+    the t interval over drops (one seed, or a breakdown that keeps it)."""
 
 
 class Phase(_Strict):
@@ -62,6 +67,14 @@ class TaskOutcomes(_Strict):
     depth_mae_mm: float | None
     n_depth_pairs: int
     n_diverged: int
+    # every member scored, band rule (issue 21); None in metrics written before it
+    accuracy_members: list[float] | None = None
+    accuracy_low: float | None = None
+    accuracy_high: float | None = None
+    band_m: float | None = None
+    n_members: int | None = None
+    depth_cap_m: float | None = None
+    n_contact_mismatch: int | None = None
 
 
 class NoOutcomes(_Strict):
@@ -112,6 +125,54 @@ class Comparison(_Strict):
     separated: bool
     verdict: str
     confidence: float
+    p_value: float | None = None
+    """Two-sided p of the paired t (with the seed variance when seeds were sampled)."""
+    p_holm: float | None = None
+    """Holm-adjusted over the pairs of the same horizon family."""
+    family_size: int = 1
+    separated_unadjusted: bool = False
+    exploratory: bool = False
+    df: float | None = None
+    seeds_sampled: bool = False
+    n_seeds_a: int = 0
+    n_seeds_b: int = 0
+    n_diverged_a: int = 0
+    n_diverged_b: int = 0
+
+
+class MeasuredModel(_Strict):
+    """One model under ``measured.models``: pose nRMSE over steps 1..h after a measured
+    start, per drop the mean over its starts, over the drops the horizon covers."""
+
+    pose_nrmse: dict[str, Interval]
+
+
+class Measured(_Strict):
+    """Prediction h steps ahead from measured states (``stages.measured``)."""
+
+    starts_per_drop: int
+    horizons: list[str]
+    n_pairs: int
+    """(drop, start) pairs drawn."""
+    n_scored: dict[str, int]
+    """Pairs scored at each horizon (``s + h`` inside the drop's task window)."""
+    n_drops: dict[str, int]
+    """Drops with at least one scored start at each horizon: the statistics' sample."""
+    models: dict[str, MeasuredModel]
+    comparisons: dict[str, list[Comparison]]
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Measured:
+        keys = set(self.horizons)
+        for table in ("n_scored", "n_drops", "comparisons"):
+            if set(getattr(self, table)) != keys:
+                raise ValueError(f"measured.{table} has horizons {sorted(getattr(self, table))}"
+                                 f", not the {sorted(keys)} of `measured.horizons`")
+        for name, model in self.models.items():
+            if set(model.pose_nrmse) != keys:
+                raise ValueError(f"measured.models.{name}.pose_nrmse has horizons "
+                                 f"{sorted(model.pose_nrmse)}, not {sorted(keys)}")
+        return self
 
 
 class EvalEndSteps(_Strict):
@@ -139,6 +200,10 @@ class Metrics(_Strict):
     params_evaluate: EvaluateConfig
     models: dict[str, ModelMetrics]
     comparisons: dict[str, list[Comparison]]
+    horizon_coverage: dict[str, int]
+    """Drops each from-rest horizon covers in full (``eval_end >= h``; ``to_end``: a window
+    of at least one step)."""
+    measured: Measured
 
     @model_validator(mode="after")
     def _consistent(self) -> Metrics:
@@ -146,6 +211,12 @@ class Metrics(_Strict):
         if set(self.comparisons) != keys:
             raise ValueError(f"comparisons has horizons {sorted(self.comparisons)}, "
                              f"not the {sorted(keys)} of `horizons`")
+        if set(self.horizon_coverage) != keys:
+            raise ValueError(f"horizon_coverage has horizons {sorted(self.horizon_coverage)}, "
+                             f"not the {sorted(keys)} of `horizons`")
+        if set(self.measured.models) != set(self.models):
+            raise ValueError(f"measured.models has {sorted(self.measured.models)}, not the "
+                             f"models {sorted(self.models)}")
         for name, model in self.models.items():
             for table in ("pose_nrmse", "nrmse"):
                 if set(getattr(model, table)) != keys:
@@ -208,6 +279,8 @@ class IntervalView(_Strict):
     seed_std: float | None = None
     n_drops: int
     n_diverged: int
+    n_seeds: int = 1
+    seeds_sampled: bool = False
 
 
 class ModelHeadlineView(_View):

@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from koopcli.control.config import ControlConfig
 from koopcli.errors import ParamsError
-from koopcli.models import MODELS
+from koopcli.models import MODELS, multistep_name
 from koopcli.observables.rbf import RbfConfig
 from koopcli.systems import SYSTEMS
 
@@ -33,6 +33,23 @@ class _Strict(BaseModel):
     model_config = STRICT
 
 
+class MeasuredConfig(_Strict):
+    """``evaluate.measured``: prediction h steps ahead from measured states (as an MPC uses
+    a model); the starts are drawn from the stream ``(seed, "evaluate", entry, "starts")``."""
+
+    starts_per_drop: int = Field(8, ge=1, description="start states drawn per validation drop")
+    horizons: tuple[int, ...] = Field(
+        (10, 20, 50), description="model steps h for the RMSE over steps 1..h after a start"
+    )
+
+    @model_validator(mode="after")
+    def _increasing_horizons(self) -> MeasuredConfig:
+        h = list(self.horizons)
+        if not h or min(h) < 1 or any(b <= a for a, b in zip(h, h[1:], strict=False)):
+            raise ValueError(f"horizons={h} must be increasing positive step counts")
+        return self
+
+
 class EvaluateConfig(_Strict):
     """``evaluate``: multi-step prediction error on the validation trajectories."""
 
@@ -41,6 +58,7 @@ class EvaluateConfig(_Strict):
         (10, 50, 100, 300), description="model steps h for the RMSE over steps 1..h"
     )
     n_boot: int = Field(2000, ge=100, description="bootstrap resamples of the drops")
+    measured: MeasuredConfig = Field(default_factory=MeasuredConfig)
 
     @model_validator(mode="after")
     def _positive_horizons(self) -> EvaluateConfig:
@@ -64,6 +82,10 @@ class TopLevel(_Strict):
     rbf_models: tuple[str, ...] = Field(
         (), description="models that lift with their own RBF set (cluster_rbf.<entry>.<model>)"
     )
+    multistep: tuple[str, ...] = Field(
+        (), description="models whose fit is refined on multi-step rollouts: each adds "
+        "<model>_ms (train.<entry>.<model>_ms), trained from <model>'s artefact"
+    )
     simulate: dict[str, dict[str, Any]]
     cluster_rbf: dict[str, dict[str, dict[str, Any]]] = Field(default_factory=dict)
     train: dict[str, dict[str, Any]]
@@ -73,6 +95,12 @@ class TopLevel(_Strict):
         default_factory=dict,
         description="closed-loop control stage per entry whose system takes an input",
     )
+
+
+    def study_models(self) -> tuple[str, ...]:
+        """Every model of the study: ``models``, ``rbf_models``, then ``<base>_ms`` for
+        each base in ``multistep``."""
+        return (*self.models, *self.rbf_models, *(multistep_name(b) for b in self.multistep))
 
 
 @dataclass(frozen=True)
@@ -95,7 +123,7 @@ class Params:
 
     @property
     def all_models(self) -> tuple[str, ...]:
-        return (*self.top.models, *self.top.rbf_models)
+        return self.top.study_models()
 
     @property
     def evaluate(self) -> EvaluateConfig:
@@ -146,6 +174,7 @@ class Params:
             "systems": top["systems"],
             "models": top["models"],
             "rbf_models": top["rbf_models"],
+            "multistep": top["multistep"],
             "simulate": {e: dump(c) for e, c in self.simulate.items()},
             "cluster_rbf": {e: {m: dump(c) for m, c in sets.items()}
                             for e, sets in self.rbf_sets.items()},
@@ -209,6 +238,21 @@ def _check_lists(top: TopLevel) -> list[str]:
                     f"{field}: {name!r} {'lifts' if MODELS[name].uses_rbf else 'does not lift'} "
                     f"with an RBF set; list it under {other}"
                 )
+            if MODELS[name].refines is not None:
+                errors.append(f"{field}: {name!r} refines {MODELS[name].refines!r}; list "
+                              f"{MODELS[name].refines!r} under multistep instead")
+    for base in top.multistep:
+        name = multistep_name(base)
+        if name not in MODELS or MODELS[name].refines != base:
+            refinable = sorted(s.refines for s in MODELS.values() if s.refines)
+            errors.append(f"multistep: {base!r} has no multi-step refinement; choose from "
+                          f"{refinable}")
+        elif base not in seen:
+            errors.append(f"multistep: {base!r} is not in models or rbf_models (its "
+                          f"one-step fit is where {name!r} starts)")
+        elif name in seen:
+            errors.append(f"multistep: {base!r} is listed twice")
+        seen.add(name)
     return errors
 
 
@@ -284,7 +328,7 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
         strides[entry] = stride
         errors += _check_inputs(source, entry, module, simulate.get(entry), stride)
         train[entry] = {}
-        for model in (*top.models, *top.rbf_models):
+        for model in top.study_models():
             if model not in section:
                 errors.append(f"{source}: train.{entry}.{model}: missing (model {model!r} is in "
                               f"the study; an empty block {{}} takes the defaults)")
@@ -297,7 +341,7 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
                 errors += _lines(source, f"train.{entry}.{model}", exc)
         for key in section:
             errors.append(f"{source}: train.{entry}.{key}: not a model of the study "
-                          f"({', '.join((*top.models, *top.rbf_models))}) nor 'stride'")
+                          f"({', '.join(top.study_models())}) nor 'stride'")
     for entry in top.control:
         module = top.systems.get(entry)
         if module is None:

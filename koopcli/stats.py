@@ -2,25 +2,62 @@
 
 Shapes: the error of a model is ``(n_seeds, n_drops)``, one row per training seed and one
 column per validation trajectory ("drop"); a 1-D array is one seed. Every model is evaluated
-on the same drops, so drops pair the models: the per-drop errors are averaged over seeds
-first, then the differences ``d_k = err_a[k] - err_b[k]`` are treated as independent samples
-over drops. Two intervals of ``mean(d)`` are reported, a Student-t interval and a percentile
-bootstrap over drops, and a pair counts as *separated* only if both exclude 0 and every
-seed pair agrees on the sign, so a single lucky training seed cannot decide the ranking.
+on the same drops, so drops pair the models; seeds do not (seed ``i`` of one model has nothing
+in common with seed ``i`` of another), so the seeds of each model are a separate sample.
+
+Diverged drops. A non-finite per-drop error (a rollout that blew up) is a failure, not a
+missing value: :func:`score_diverged` replaces it by the largest finite per-drop error of the
+family (all models and seeds), so a diverged drop ranks at least as badly as the worst finite
+one and every model is scored on every drop. :func:`compare_all` does this by default.
+
+Intervals of ``mean(d)``, with ``d_k`` = (seed mean of ``err_a[:, k]``) - (seed mean of
+``err_b[:, k]``), at level ``confidence``:
+
+* both models with one seed: a paired Student-t interval over drops (``df = n - 1``) and a
+  percentile bootstrap over drops;
+* at least one model with several seeds (*two-level*): a t interval whose variance adds the
+  seed component, ``var_drops(d) / n + s_a^2 / n_a + s_b^2 / n_b`` with ``s_a^2`` the variance
+  over seeds of model a's per-seed mean (0 for one seed), with Welch-Satterthwaite degrees of
+  freedom ``df = (sum v_i)^2 / sum(v_i^2 / df_i)`` (``df_i``: ``n - 1``, ``n_a - 1``,
+  ``n_b - 1``); and a two-level percentile bootstrap that resamples, per replicate, the seeds
+  of each model (independently, with replacement) and the drops (with replacement, the same
+  drops for both models), the statistic being the mean over the drawn drops of the
+  difference of the drawn seeds' means. Both hold the seed spread. The t is conservative
+  (``s_a^2`` also carries seed-by-drop noise already in ``var_drops(d)``) and its small df
+  makes up for the few seeds, which a percentile bootstrap over 3 seeds understates.
+
+``p_value`` is the two-sided p of the same t statistic, so the t interval excludes 0 exactly
+when ``p_value < 1 - confidence``. :func:`compare_all` treats the pairs it is given (one
+horizon) as one family and adjusts with Holm's step-down method (``p_holm``; with a declared
+``primary`` set, Holm runs within it and separately over the rest, marked exploratory). A
+pair is *separated* when ``p_holm < 1 - confidence`` and both unadjusted intervals exclude 0;
+``separated_unadjusted`` is the same test with the raw p.
+
+Seeds. ``seeds_sampled`` is True only when both models have at least two seeds: with one seed
+a model's seed variance is unknown (not zero), so the interval holds for these trained
+networks, not for the training procedure, and the words say "seeds not sampled". The former
+rule "every seed pair agrees on the sign" is no longer a criterion: for one seed per model it
+cannot fail, and for several seeds the two-level interval already weighs the seed spread (and
+has a stated error rate, which the sign rule has not). ``seed_diffs`` is still recorded.
 """
 
 from __future__ import annotations
 
 import zlib
-from dataclasses import asdict, dataclass
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, replace
 from itertools import combinations
 
 import numpy as np
+from scipy import stats as sps
 
 from koopcli.metrics import json_safe, t_interval
 
 # Largest bootstrap index matrix drawn at once (elements); larger requests are chunked.
 MAX_BOOT_ELEMENTS = 2**22
+
+DIVERGED = ("cap", "drop")
+"""How non-finite per-drop errors are treated: scored by the cap, or the drop left out."""
 
 
 @dataclass(frozen=True)
@@ -28,10 +65,22 @@ class PairedDifference:
     """Paired difference ``err_a - err_b`` of two models over the same drops.
 
     ``mean`` is the mean over drops of the seed-averaged difference, ``[t_low, t_high]`` its
-    paired Student-t interval and ``[boot_low, boot_high]`` its percentile bootstrap interval
-    (drops resampled with replacement). ``seed_diffs`` holds, for every seed pair ``(i, j)``
-    in row-major order, the mean over drops of ``err_a[i] - err_b[j]``. ``n_drops`` is the
-    number of drops actually used (those finite for every seed of both models).
+    t interval (paired over drops; with the seed variance added when a model has several
+    seeds, ``df`` degrees of freedom) and ``[boot_low, boot_high]`` its percentile bootstrap
+    interval (over drops; over seeds and drops when a model has several seeds). ``seed_diffs``
+    holds, for every seed pair ``(i, j)`` in row-major order, the mean over drops of
+    ``err_a[i] - err_b[j]``. ``n_drops`` is the number of drops scored (all of them once
+    diverged drops are capped), ``n_diverged_a``/``n_diverged_b`` the drops on which a seed
+    of that model diverged (scored by the cap).
+
+    ``p_value`` is the two-sided p of the t statistic, ``p_holm`` its Holm adjustment over a
+    family of ``family_size`` pairs (``exploratory``: the family of pairs outside a declared
+    primary set). ``separated``: ``p_holm < 1 - confidence`` and both intervals exclude 0;
+    ``separated_unadjusted``: the same with ``p_value``. ``seeds_sampled``: both models have
+    at least two seeds (``n_seeds_a``, ``n_seeds_b``; 0 = not recorded).
+
+    The fields after ``confidence`` have defaults so records written before they existed
+    still load; their defaults mean "not recorded".
     """
 
     model_a: str
@@ -46,6 +95,17 @@ class PairedDifference:
     separated: bool
     verdict: str
     confidence: float = 0.95
+    p_value: float = float("nan")
+    p_holm: float = float("nan")
+    family_size: int = 1
+    separated_unadjusted: bool = False
+    exploratory: bool = False
+    df: float = float("nan")
+    seeds_sampled: bool = False
+    n_seeds_a: int = 0
+    n_seeds_b: int = 0
+    n_diverged_a: int = 0
+    n_diverged_b: int = 0
 
     def to_dict(self) -> dict:
         """Plain JSON types; NaN and inf become None (JSON has neither)."""
@@ -86,6 +146,43 @@ def finite_drops(*errs: np.ndarray) -> np.ndarray:
     return mask
 
 
+def score_diverged(
+    errors: dict[str, np.ndarray],
+) -> tuple[dict[str, np.ndarray], dict[str, int], float]:
+    """Score every non-finite per-drop error as a failure, by the family's worst finite one.
+
+    Parameters
+    ----------
+    errors
+        Model name -> errors ``(n_seeds, n_drops)`` (1-D is one seed), the family compared
+        together. Not modified.
+
+    Returns
+    -------
+    capped
+        Model name -> float64 ``(n_seeds, n_drops)`` copy with every NaN/inf (either sign)
+        replaced by ``cap``.
+    n_diverged
+        Model name -> number of drops on which at least one seed is non-finite.
+    cap
+        The largest finite per-drop error over all models and seeds; NaN when nothing
+        diverged (nothing was replaced) and also when no error at all is finite (then nothing
+        can be scored and the non-finite values stay: comparisons leave those drops out).
+    """
+    mats = {name: as_seed_matrix(err).copy() for name, err in errors.items()}
+    bad = {name: ~np.isfinite(m) for name, m in mats.items()}
+    n_diverged = {name: int(np.any(b, axis=0).sum()) for name, b in bad.items()}
+    if not any(n_diverged.values()):
+        return mats, n_diverged, float("nan")
+    finite_max = [float(m[~bad[name]].max()) for name, m in mats.items() if not bad[name].all()]
+    if not finite_max:
+        return mats, n_diverged, float("nan")
+    cap = max(finite_max)
+    for name, m in mats.items():
+        m[bad[name]] = cap
+    return mats, n_diverged, cap
+
+
 def bootstrap_mean_interval(
     samples: np.ndarray,
     *,
@@ -109,10 +206,56 @@ def bootstrap_mean_interval(
     for start in range(0, n_boot, rows):
         stop = min(start + rows, n_boot)
         idx = rng.integers(0, n, size=(stop - start, n))
-        means[start:stop] = samples[idx].mean(axis=1)
+        means[start:stop] = np.take(samples, idx).mean(axis=1)
+    return _percentiles(means, confidence)
+
+
+def _percentiles(replicates: np.ndarray, confidence: float) -> tuple[float, float]:
     alpha = 1.0 - confidence
-    low, high = np.quantile(means, [alpha / 2.0, 1.0 - alpha / 2.0])
+    low, high = np.quantile(replicates, [alpha / 2.0, 1.0 - alpha / 2.0])
     return float(low), float(high)
+
+
+def two_level_replicates(
+    mats: Sequence[np.ndarray],
+    signs: Sequence[float],
+    *,
+    n_boot: int,
+    rng: np.random.Generator,
+    max_elements: int = MAX_BOOT_ELEMENTS,
+) -> np.ndarray:
+    """Two-level bootstrap replicates of ``sum_m sign_m * mean(mats[m])``, shape (n_boot,).
+
+    Each replicate draws the drops with replacement (the same drops for every matrix: paired)
+    and, for every matrix with several seeds, its seeds with replacement (independently per
+    matrix); the statistic is the mean over the drawn drops of the mean over the drawn seeds.
+    Matrices ``(n_seeds_m, n_drops)``, finite, one shared ``n_drops >= 1``. Replicates are
+    drawn in row chunks whose gathered block ``(sum n_seeds_m, rows, n_drops)`` holds at most
+    ``max_elements`` elements (one row at least): deterministic for a given generator state
+    and ``max_elements``, memory ``O(max_elements)``.
+    """
+    stacked = np.vstack(mats)
+    n = stacked.shape[1]
+    rows = max(1, max_elements // (n * stacked.shape[0]))
+    out = np.empty(n_boot)
+    for start in range(0, n_boot, rows):
+        stop = min(start + rows, n_boot)
+        drops = rng.integers(0, n, size=(stop - start, n))
+        # each seed's mean over the drawn drops: (n_seeds_total, rows)
+        per_seed = np.take(stacked, drops, axis=1).sum(axis=2) / n
+        stat = np.zeros(stop - start)
+        first = 0
+        for mat, sign in zip(mats, signs, strict=True):
+            k = mat.shape[0]
+            block = per_seed[first : first + k]
+            first += k
+            if k == 1:
+                stat += sign * block[0]
+            else:
+                seeds = rng.integers(0, k, size=(stop - start, k))
+                stat += sign * np.take_along_axis(block.T, seeds, axis=1).mean(axis=1)
+        out[start:stop] = stat
+    return out
 
 
 def excludes_zero(low: float, high: float) -> bool:
@@ -127,10 +270,44 @@ def seed_pair_means(err_a: np.ndarray, err_b: np.ndarray) -> np.ndarray:
 
 
 def seeds_agree(mean: float, seed_diffs: np.ndarray) -> bool:
-    """True when ``mean`` is non-zero and every seed-pair difference has its sign."""
+    """True when ``mean`` is non-zero and every seed-pair difference has its sign.
+
+    Descriptive only since issue 21: no longer a separation criterion (void for one seed per
+    model, uncalibrated for several).
+    """
     if not np.isfinite(mean) or mean == 0.0:
         return False
     return bool(np.all(np.sign(seed_diffs) == np.sign(mean)))
+
+
+def _seed_variance(err: np.ndarray) -> float:
+    """Variance (ddof=1) over seeds of the per-seed mean over drops; 0 for one seed."""
+    if err.shape[0] < 2:
+        return 0.0
+    return float(err.mean(axis=1).var(ddof=1))
+
+
+def _t_test(
+    mean: float, terms: Sequence[tuple[float, int]], confidence: float
+) -> tuple[float, float, float, float]:
+    """t interval and two-sided p of ``mean`` with variance ``sum(v)`` over ``(v, df)`` terms.
+
+    Welch-Satterthwaite df over the terms with ``v > 0`` (that term's df when only one is);
+    the first term's df when every variance is 0 (then the interval is the point and p is 0,
+    or 1 for a zero mean). Returns ``(low, high, p, df)``.
+    """
+    var = sum(v for v, _ in terms)
+    live = [(v, k) for v, k in terms if v > 0.0]
+    if len(live) > 1:
+        df = var * var / sum(v * v / k for v, k in live)
+    else:
+        df = float((live or terms)[0][1])
+    se = float(np.sqrt(var))
+    if se == 0.0:
+        return mean, mean, (1.0 if mean == 0.0 else 0.0), df
+    half = float(sps.t.ppf(0.5 + confidence / 2.0, df)) * se
+    p = float(2.0 * sps.t.sf(abs(mean) / se, df))
+    return mean - half, mean + half, p, df
 
 
 def _check_confidence(confidence: float, n_boot: int) -> None:
@@ -138,6 +315,35 @@ def _check_confidence(confidence: float, n_boot: int) -> None:
         raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
     if n_boot < 1:
         raise ValueError(f"n_boot must be positive, got {n_boot}")
+
+
+def _check_diverged(diverged: str) -> None:
+    if diverged not in DIVERGED:
+        raise ValueError(f"diverged must be one of {list(DIVERGED)}, got {diverged!r}")
+
+
+def _verdict(separated: bool, mean: float) -> str:
+    return ("a < b" if mean < 0 else "a > b") if separated else "not separated"
+
+
+def _intervals(
+    a: np.ndarray, b: np.ndarray, *, confidence: float, n_boot: int, rng: np.random.Generator
+) -> tuple[float, float, float, float, float, float]:
+    """``(t_low, t_high, p, df, boot_low, boot_high)`` of ``mean(d)``: one seed each, paired
+    over drops; otherwise two-level (see the module docstring). Finite inputs, >= 2 drops."""
+    n = a.shape[1]
+    d = a.mean(axis=0) - b.mean(axis=0)
+    mean = float(d.mean())
+    if a.shape[0] == b.shape[0] == 1:
+        sem = float(d.std(ddof=1)) / np.sqrt(n)
+        t_low, t_high, p, df = _t_test(mean, [(sem * sem, n - 1)], confidence)
+        boot = bootstrap_mean_interval(d, confidence=confidence, n_boot=n_boot, rng=rng)
+        return t_low, t_high, p, df, *boot
+    terms = [(float(d.var(ddof=1)) / n, n - 1)]
+    terms += [(_seed_variance(m) / m.shape[0], m.shape[0] - 1) for m in (a, b) if m.shape[0] > 1]
+    t_low, t_high, p, df = _t_test(mean, terms, confidence)
+    reps = two_level_replicates([a, b], [1.0, -1.0], n_boot=n_boot, rng=rng)
+    return t_low, t_high, p, df, *_percentiles(reps, confidence)
 
 
 def paired_difference(
@@ -149,60 +355,62 @@ def paired_difference(
     confidence: float = 0.95,
     n_boot: int = 2000,
     rng: np.random.Generator,
+    diverged: str = "cap",
+    n_diverged: tuple[int, int] | None = None,
 ) -> PairedDifference:
-    """Compare two models on the same drops.
+    """Compare two models on the same drops (a family of one: ``p_holm = p_value``).
 
     Parameters
     ----------
     err_a, err_b
         Per-drop errors, ``(n_seeds_a, n_drops)`` and ``(n_seeds_b, n_drops)``; 1-D is one seed.
-        Drops non-finite for any seed of either model are excluded before everything.
     model_a, model_b
         Names recorded in the result.
     confidence
-        Two-sided level of both intervals.
+        Two-sided level of both intervals; ``1 - confidence`` is the test level.
     n_boot
         Bootstrap resamples.
     rng
         Generator for the bootstrap.
+    diverged
+        ``"cap"``: non-finite errors are scored by :func:`score_diverged` over these two
+        models (use :func:`compare_all` for the family's cap); ``"drop"``: drops non-finite
+        for any seed of either model are left out (the behaviour before issue 21).
+    n_diverged
+        Diverged-drop counts to record for ``(a, b)`` when the errors were capped upstream;
+        None: counted from the inputs.
 
     Returns
     -------
     PairedDifference
-        With NaN intervals and ``separated=False`` when fewer than two drops remain.
+        With NaN intervals and p, and ``separated=False``, when fewer than two drops remain.
     """
     _check_confidence(confidence, n_boot)
+    _check_diverged(diverged)
     a = as_seed_matrix(err_a)
     b = as_seed_matrix(err_b)
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"models have different drop counts: {a.shape[1]} != {b.shape[1]}")
+    counts = n_diverged or (int((~finite_drops(a)).sum()), int((~finite_drops(b)).sum()))
+    if diverged == "cap":
+        capped, _, _ = score_diverged({"a": a, "b": b})
+        a, b = capped["a"], capped["b"]
     keep = finite_drops(a, b)
-    a, b = a[:, keep], b[:, keep]
+    if not keep.all():
+        a, b = a[:, keep], b[:, keep]
     n = int(keep.sum())
+    n_a, n_b = a.shape[0], b.shape[0]
     nan = float("nan")
-    if n == 0:
-        seed_diffs = np.full(a.shape[0] * b.shape[0], np.nan)
-        mean = t_low = t_high = boot_low = boot_high = nan
-    else:
-        d = a.mean(axis=0) - b.mean(axis=0)
+    mean = t_low = t_high = boot_low = boot_high = p = df = nan
+    seed_diffs = np.full(n_a * n_b, np.nan)
+    if n >= 1:
         seed_diffs = seed_pair_means(a, b)
-        mean = float(d.mean())
-        if n < 2:
-            t_low = t_high = boot_low = boot_high = nan
-        else:
-            ci = t_interval(d, confidence)
-            t_low, t_high = float(ci.low), float(ci.high)
-            boot_low, boot_high = bootstrap_mean_interval(
-                d, confidence=confidence, n_boot=n_boot, rng=rng
-            )
-    separated = (
-        n >= 2
-        and excludes_zero(t_low, t_high)
-        and excludes_zero(boot_low, boot_high)
-        and seeds_agree(mean, seed_diffs)
-    )
-    verdict = ("a < b" if mean < 0 else "a > b") if separated else "not separated"
-    return PairedDifference(
+        mean = float((a.mean(axis=0) - b.mean(axis=0)).mean())
+    if n >= 2:
+        t_low, t_high, p, df, boot_low, boot_high = _intervals(
+            a, b, confidence=confidence, n_boot=n_boot, rng=rng
+        )
+    diff = PairedDifference(
         model_a=model_a,
         model_b=model_b,
         mean=mean,
@@ -212,10 +420,115 @@ def paired_difference(
         boot_high=boot_high,
         n_drops=n,
         seed_diffs=tuple(float(x) for x in seed_diffs),
-        separated=bool(separated),
-        verdict=verdict,
+        separated=False,
+        verdict="not separated",
         confidence=float(confidence),
+        p_value=p,
+        df=float(df),
+        seeds_sampled=bool(n_a >= 2 and n_b >= 2),
+        n_seeds_a=n_a,
+        n_seeds_b=n_b,
+        n_diverged_a=int(counts[0]),
+        n_diverged_b=int(counts[1]),
     )
+    return _with_family(diff, p_holm=p, family_size=1, exploratory=False)
+
+
+def _with_family(
+    diff: PairedDifference, *, p_holm: float, family_size: int, exploratory: bool
+) -> PairedDifference:
+    """``diff`` with its family's adjusted p and the verdicts that follow from it."""
+    alpha = 1.0 - diff.confidence
+    intervals = (
+        diff.n_drops >= 2
+        and excludes_zero(diff.t_low, diff.t_high)
+        and excludes_zero(diff.boot_low, diff.boot_high)
+    )
+    unadjusted = bool(intervals and diff.p_value < alpha)
+    separated = bool(intervals and p_holm < alpha)
+    return replace(
+        diff,
+        p_holm=float(p_holm),
+        family_size=int(family_size),
+        exploratory=bool(exploratory),
+        separated_unadjusted=unadjusted,
+        separated=separated,
+        verdict=_verdict(separated, diff.mean),
+    )
+
+
+def holm_adjust(p_values: Iterable[float]) -> np.ndarray:
+    """Holm step-down adjusted p-values, in the input order.
+
+    With ``p_(1) <= ... <= p_(m)`` sorted, ``adj_(i) = max_{j <= i} min(1, (m - j + 1) p_(j))``.
+    A NaN p (a pair that could not be tested) counts in ``m`` as a p of 1 and stays NaN.
+    """
+    p = np.asarray(list(p_values), dtype=np.float64)
+    m = p.size
+    if m == 0:
+        return p
+    filled = np.where(np.isnan(p), 1.0, p)
+    order = np.argsort(filled, kind="stable")
+    scaled = np.minimum(1.0, (m - np.arange(m)) * filled[order])
+    adjusted = np.empty(m)
+    adjusted[order] = np.maximum.accumulate(scaled)
+    adjusted[np.isnan(p)] = np.nan
+    return adjusted
+
+
+def adjust_family(
+    diffs: Sequence[PairedDifference], *, exploratory: bool = False
+) -> list[PairedDifference]:
+    """The pairs ``diffs`` as one family: Holm-adjusted p, ``family_size`` and the verdicts."""
+    adjusted = holm_adjust(d.p_value for d in diffs)
+    return [
+        _with_family(d, p_holm=float(q), family_size=len(diffs), exploratory=exploratory)
+        for d, q in zip(diffs, adjusted, strict=True)
+    ]
+
+
+def model_interval(
+    err: np.ndarray, confidence: float, n_boot: int, rng: np.random.Generator
+) -> dict[str, float | int | bool]:
+    """A model's mean error over drops (seed-averaged) with an interval that holds the seeds.
+
+    Parameters
+    ----------
+    err
+        ``(n_seeds, n_drops)`` (1-D is one seed), diverged drops already capped by
+        :func:`score_diverged`; a drop still non-finite for any seed is left out.
+    confidence, n_boot, rng
+        Level, resamples and generator of the interval (e.g. ``pair_rng(seed, name, "")``,
+        so the interval of a model does not depend on the others).
+
+    Returns
+    -------
+    dict
+        ``mean, ci_low, ci_high, n_drops, n_seeds, seeds_sampled``. Several seeds: the
+        two-level percentile bootstrap (seeds and drops resampled); one seed: the Student-t
+        interval over drops (``seeds_sampled`` False). NaN interval below two drops.
+    """
+    _check_confidence(confidence, n_boot)
+    arr = as_seed_matrix(err)
+    arr = arr[:, finite_drops(arr)]
+    n_seeds, n = arr.shape
+    nan = float("nan")
+    mean = float(arr.mean(axis=0).mean()) if n else nan
+    low = high = nan
+    if n >= 2 and n_seeds == 1:
+        ci = t_interval(arr[0], confidence)
+        low, high = float(ci.low), float(ci.high)
+    elif n >= 2:
+        reps = two_level_replicates([arr], [1.0], n_boot=n_boot, rng=rng)
+        low, high = _percentiles(reps, confidence)
+    return {
+        "mean": mean,
+        "ci_low": low,
+        "ci_high": high,
+        "n_drops": int(n),
+        "n_seeds": int(n_seeds),
+        "seeds_sampled": bool(n_seeds >= 2),
+    }
 
 
 def seed_spread(err: np.ndarray) -> SeedSpread:
@@ -256,44 +569,90 @@ def compare_all(
     confidence: float = 0.95,
     n_boot: int = 2000,
     seed: int = 0,
+    primary: Sequence[tuple[str, str]] | None = None,
+    diverged: str = "cap",
 ) -> list[PairedDifference]:
-    """Paired differences for every unordered pair of models.
+    """Paired differences for every unordered pair of models, Holm-adjusted as one family.
 
     Parameters
     ----------
     errors
-        Model name -> errors ``(n_seeds, n_drops)``, same drops for every model.
+        Model name -> errors ``(n_seeds, n_drops)``, same drops for every model: one family
+        (one horizon).
     confidence, n_boot
         As in :func:`paired_difference`.
     seed
         Root seed; each pair's bootstrap generator comes from it and the two names only, so
-        adding or removing a model leaves the other pairs unchanged.
+        adding or removing a model leaves the other pairs' intervals and p unchanged (their
+        Holm adjustment and, when something diverged, the cap depend on the family).
+    primary
+        Pre-declared pairs (either order): Holm runs within them, and separately over the
+        other pairs, which are marked ``exploratory``. None: one family of all pairs.
+    diverged
+        ``"cap"``: :func:`score_diverged` over the whole family first, so every pair is
+        compared on all drops; ``"drop"``: each pair leaves out its non-finite drops.
 
     Returns
     -------
     list of PairedDifference
         In dict order, ``model_a`` before ``model_b``.
     """
-    return [
+    _check_diverged(diverged)
+    pairs = list(combinations(errors, 2))
+    wanted: set[frozenset[str]] = set()
+    for pair in primary or ():
+        unknown = [name for name in pair if name not in errors]
+        if unknown or len(set(pair)) != 2:
+            raise ValueError(f"primary pair {tuple(pair)} must name two of {list(errors)}")
+        wanted.add(frozenset(pair))
+    if diverged == "cap":
+        mats, counts, _ = score_diverged(errors)
+    else:
+        mats = {name: as_seed_matrix(err) for name, err in errors.items()}
+        counts = {name: int((~finite_drops(m)).sum()) for name, m in mats.items()}
+    raw = [
         paired_difference(
-            errors[a],
-            errors[b],
+            mats[a],
+            mats[b],
             model_a=a,
             model_b=b,
             confidence=confidence,
             n_boot=n_boot,
             rng=pair_rng(seed, a, b),
+            diverged=diverged,
+            n_diverged=(counts[a], counts[b]),
         )
-        for a, b in combinations(errors, 2)
+        for a, b in pairs
     ]
+    if primary is None:
+        return adjust_family(raw)
+    is_primary = [frozenset(pair) in wanted for pair in pairs]
+    first = iter(adjust_family([d for d, k in zip(raw, is_primary, strict=True) if k]))
+    rest = iter(adjust_family([d for d, k in zip(raw, is_primary, strict=True) if not k],
+                              exploratory=True))
+    return [next(first) if k else next(rest) for k in is_primary]
 
 
 def _num(value: float) -> str:
     return f"{value:.3g}" if np.isfinite(value) else "n/a"
 
 
+def _p(value: float) -> str:
+    return f"{value:.2g}" if np.isfinite(value) else "n/a"
+
+
+def _two_level(diff: PairedDifference) -> bool:
+    return max(diff.n_seeds_a, diff.n_seeds_b) >= 2
+
+
 def _interval_text(diff: PairedDifference) -> str:
     level = f"{100 * diff.confidence:.3g}%"
+    if _two_level(diff):
+        return (
+            f"mean difference {_num(diff.mean)}, {level} t with seed variance "
+            f"[{_num(diff.t_low)}, {_num(diff.t_high)}] (df {_num(diff.df)}), "
+            f"seed-and-drop bootstrap [{_num(diff.boot_low)}, {_num(diff.boot_high)}]"
+        )
     return (
         f"mean difference {_num(diff.mean)}, {level} paired t "
         f"[{_num(diff.t_low)}, {_num(diff.t_high)}], "
@@ -301,8 +660,55 @@ def _interval_text(diff: PairedDifference) -> str:
     )
 
 
-def not_separated_reason(diff: PairedDifference) -> str:
-    """Why a pair is not separated, in words."""
+def _family_text(diff: PairedDifference) -> str:
+    kind = " exploratory" if diff.exploratory else ""
+    return f"{diff.family_size}{kind} pair{'s' if diff.family_size != 1 else ''}"
+
+
+def _p_text(diff: PairedDifference) -> str:
+    """``p = .., Holm-adjusted .. over m pairs``; empty for records without a p."""
+    if not np.isfinite(diff.p_value):
+        return ""
+    if diff.family_size <= 1:
+        return f"p = {_p(diff.p_value)}"
+    return f"p = {_p(diff.p_value)}, Holm-adjusted {_p(diff.p_holm)} over {_family_text(diff)}"
+
+
+def seed_note(diff: PairedDifference) -> str:
+    """Whether the seeds were sampled, in words; empty for records without seed counts."""
+    if diff.n_seeds_a == 0 or diff.n_seeds_b == 0:
+        return ""
+    single = [name for name, k in ((diff.model_a, diff.n_seeds_a), (diff.model_b, diff.n_seeds_b))
+              if k < 2]
+    if len(single) == 2:
+        return "seeds not sampled (one each)"
+    if single:
+        return f"seeds of {single[0]} not sampled (one)"
+    return f"seeds sampled ({diff.n_seeds_a} and {diff.n_seeds_b})"
+
+
+def _diverged_text(diff: PairedDifference) -> str:
+    parts = [f"{name} diverged on {k} drop{'s' if k != 1 else ''}" for name, k in
+             ((diff.model_a, diff.n_diverged_a), (diff.model_b, diff.n_diverged_b)) if k]
+    return ", ".join(parts) + " (scored as the worst finite error)" if parts else ""
+
+
+def _holm_text(diff: PairedDifference) -> str:
+    return f"p = {_p(diff.p_value)}, adjusted {_p(diff.p_holm)} over {_family_text(diff)}"
+
+
+def _removed_by_holm(diff: PairedDifference) -> bool:
+    """Separated by the unadjusted test, not after Holm's adjustment."""
+    return diff.separated_unadjusted and not diff.separated
+
+
+def _unsampled(diff: PairedDifference) -> str:
+    """The seed note where the seeds were not sampled, else empty."""
+    return "" if diff.seeds_sampled else seed_note(diff)
+
+
+def _bare_reason(diff: PairedDifference) -> str:
+    """Why a pair is not separated, other than the Holm adjustment and the seeds."""
     if diff.n_drops < 2:
         return f"only {diff.n_drops} finite drop{'s' if diff.n_drops != 1 else ''}"
     contains = [
@@ -313,36 +719,57 @@ def not_separated_reason(diff: PairedDifference) -> str:
         )
         if not excludes_zero(low, high)
     ]
+    if len(contains) == 2:
+        return "t and bootstrap intervals contain 0"
     if contains:
-        if len(contains) == 2:
-            return "t and bootstrap intervals contain 0"
         return f"{contains[0]} interval contains 0"
-    seeds = np.asarray(diff.seed_diffs)
-    opposite = int(np.sum(np.sign(seeds) != np.sign(diff.mean)))
-    return f"seeds disagree: {opposite} of {seeds.size} seed pairs have the opposite sign or none"
+    if not np.isfinite(diff.p_value):
+        # a record from before issue 21, judged by the former seed-sign rule
+        seeds = np.asarray(diff.seed_diffs)
+        opposite = int(np.sum(np.sign(seeds) != np.sign(diff.mean)))
+        return (f"seeds disagree: {opposite} of {seeds.size} seed pairs have the opposite sign "
+                "or none")
+    return f"p = {_p(diff.p_value)} not below {_p(1.0 - diff.confidence)}"
+
+
+def not_separated_reason(diff: PairedDifference) -> str:
+    """Why a pair is not separated, in words (with "seeds not sampled" where so)."""
+    if _removed_by_holm(diff):
+        reason = f"not separated after Holm correction ({_holm_text(diff)})"
+    else:
+        reason = _bare_reason(diff)
+    return _join(reason, _unsampled(diff))
+
+
+def _join(*parts: str) -> str:
+    return "; ".join(p for p in parts if p)
 
 
 def _separated_clause(diff: PairedDifference) -> str:
     sign = "<" if diff.mean < 0 else ">"
-    n_pairs = len(diff.seed_diffs)
     return (
-        f"{diff.model_a} {sign} {diff.model_b} ({_interval_text(diff)}, "
-        f"same sign for all {n_pairs} seed pair{'s' if n_pairs != 1 else ''})"
+        f"{diff.model_a} {sign} {diff.model_b} ("
+        + _join(_interval_text(diff), _p_text(diff), seed_note(diff), _diverged_text(diff))
+        + ")"
     )
 
 
 def _not_separated_clause(diff: PairedDifference) -> str:
-    return (
-        f"{diff.model_a} and {diff.model_b} are not separated "
-        f"({not_separated_reason(diff)}; {_interval_text(diff)})"
-    )
+    head = f"{diff.model_a} and {diff.model_b} are not separated"
+    if _removed_by_holm(diff):
+        head, reason = f"{head} after Holm correction", _holm_text(diff)
+    else:
+        reason = _bare_reason(diff)
+    parts = _join(reason, _unsampled(diff), _interval_text(diff), _diverged_text(diff))
+    return f"{head} ({parts})"
 
 
 def separation_sentence(diffs: list[PairedDifference], label: str) -> str:
     """One plain-English paragraph on which model pairs are separated at horizon ``label``.
 
-    Separated pairs come first (``a < b`` or ``a > b`` with both intervals and the seed-pair
-    count), then the pairs that are not separated with the reason.
+    Separated pairs come first (``a < b`` or ``a > b`` with both intervals, the raw and
+    Holm-adjusted p and whether the seeds were sampled), then the pairs that are not
+    separated with the reason.
     """
     if not diffs:
         return f"At {label}: no model pairs to compare."

@@ -6,14 +6,16 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from koopcli.errors import ArtefactError, KoopError
+from koopcli.io.artefacts import read_trajectories
 from koopcli.params import load_params
 from koopcli.stages import simulate
 
 from .test_cli import tree_digest
-from .test_simulate_stream import block_params
+from .test_simulate_stream import block_params, two_entry_params
 
 distributed = pytest.importorskip("distributed")
 
@@ -37,6 +39,21 @@ def test_two_worker_cluster_writes_the_local_bytes(cluster, tmp_path: Path) -> N
     # and nothing but the artefact was left beside it
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.zarr", "params.yaml",
                                                           "remote.zarr"]
+
+
+def test_workers_draw_the_entrys_streams(cluster, tmp_path: Path) -> None:
+    # entry `b` of the block module, with inputs: a worker keys each drop's initial state
+    # and inputs by the entry the job names (issue 21), as the in-process path does
+    p = load_params(two_entry_params(tmp_path, (5, 5), n_val=2, excitation=True))
+    local, remote = tmp_path / "local.zarr", tmp_path / "remote.zarr"
+    simulate.run(p, "b", local, drops_per_chunk=2)
+    simulate.run(p, "b", remote, scheduler=cluster.scheduler_address, drops_per_chunk=2)
+    assert tree_digest(remote) == tree_digest(local)
+    other = tmp_path / "a.zarr"
+    simulate.run(p, "a", other, scheduler=cluster.scheduler_address, drops_per_chunk=2)
+    a, b = read_trajectories(other, "a"), read_trajectories(local, "b")
+    assert not np.isin(a.train.x[:, 0], b.train.x[:, 0]).any()
+    assert not np.array_equal(a.val.u, b.val.u)
 
 
 @pytest.mark.slow

@@ -163,6 +163,9 @@ def test_training_lowers_the_multistep_validation_loss(block_data):
     assert h["train_loss"][-1] < h["train_loss"][0]
     assert fit.info["spectral_radius"] <= 1.0 + 1e-9
     assert fit.info["best_epoch"] == int(np.argmin(h["val_loss"])) + 1
+    # patience 50 never runs out in 6 epochs: the cap ends the fit
+    assert fit.info["stop_reason"] == "max_epochs" and not fit.info["stopped_early"]
+    assert fit.info["stopped_epoch"] == fit.info["epochs_run"] == TINY["max_epochs"]
     # a long rollout stays bounded
     long = fit.model.rollout(block_data[:, 0], 2000)
     assert np.all(np.isfinite(long)) and np.max(np.abs(long)) < 10 * np.max(np.abs(block_data))
@@ -402,3 +405,50 @@ def test_checkpoint_temporary_files_are_unique(tmp_path, monkeypatch):
     deep_checkpoint.save_checkpoint(path, {"epoch": 2})
     assert len(set(seen)) == 2 and all(p.parent == path.parent and p != path for p in seen)
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_a_converging_fit_stops_by_patience_before_its_cap():
+    _, x = linear_data()
+    cfg = DknConfig(
+        n_observables=2, hidden_widths=(), activation="linear", k=5, batch_size=64,
+        windows_per_epoch=256, max_epochs=200, patience=3, min_delta=1e-2, val_fraction=0.2,
+        lr=2e-2, lr_schedule="plateau", plateau_patience=1, refit=False, precision="float64",
+    )
+    fit = Dkn(cfg).fit(TrainingSet.full(x), FitContext(seed=0))
+    info, val = fit.info, fit.history["val_loss"]
+    assert info["stop_reason"] == "patience" and info["stopped_early"]
+    assert info["stopped_epoch"] == info["epochs_run"] == len(val) < cfg.max_epochs
+    # it stopped `patience` epochs after the best, none of which beat it by min_delta
+    assert info["stopped_epoch"] == info["best_epoch"] + cfg.patience
+    best = val[info["best_epoch"] - 1]
+    assert best == info["best_val_loss"]
+    assert all(v >= best * (1 - cfg.min_delta) for v in val[info["best_epoch"]:])
+    assert min(val) < 1e-2 * val[0]
+
+
+def test_min_delta_left_out_of_the_dump_at_its_default():
+    assert "min_delta" not in DknConfig().model_dump()
+    assert DknConfig(min_delta=0.01).model_dump()["min_delta"] == 0.01
+
+
+def test_divergence_after_a_finished_epoch_keeps_the_best_state(block_data, monkeypatch):
+    from koopcli.models import deep_trainer
+
+    # a constant lr: the cosine's depends on max_epochs
+    cfg = DknConfig(**{**TINY, "max_epochs": 5, "lr_schedule": "constant"})
+    data = TrainingSet.full(block_data)
+    straight = Dkn(cfg.model_copy(update={"max_epochs": 2})).fit(data, FitContext(seed=0))
+    epoch_of = deep_trainer.Trainer.train_epoch
+
+    def blow_up_at_3(self, epoch):
+        if epoch == 3:
+            raise self._diverged(epoch, math.nan)
+        return epoch_of(self, epoch)
+
+    monkeypatch.setattr(deep_trainer.Trainer, "train_epoch", blow_up_at_3)
+    fit = Dkn(cfg).fit(data, FitContext(seed=0))
+    assert fit.info["stop_reason"] == "diverged" and fit.info["stopped_epoch"] == 3
+    assert fit.info["epochs_run"] == 2 and len(fit.history["epoch"]) == 2
+    assert fit.history["val_loss"] == straight.history["val_loss"]
+    assert fit.info["best_epoch"] == straight.info["best_epoch"]
+    np.testing.assert_array_equal(fit.model.K, straight.model.K)

@@ -89,8 +89,41 @@ def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[lis
 
 def test_stage_names() -> None:
     assert set(STAGES) == {
-        "simulate", "cluster-rbf", "train-rbf", "train", "evaluate", "control", "report"
+        "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "evaluate", "control",
+        "report"
     }
+
+
+def stage_instance_names(params: dict[str, Any] = PARAMS) -> set[str]:
+    """The names DVC gives the expanded stages: ``name@key`` of a foreach, ``name@a-b`` of
+    a matrix, ``name`` of a plain stage."""
+    names = set()
+    for name, stage in STAGES.items():
+        for values in instances(name, params):
+            if "foreach" in stage:
+                names.add(f"{name}@{values['key']}")
+            elif "matrix" in stage:
+                names.add(f"{name}@" + "-".join(str(v) for v in values.values()))
+            else:
+                names.add(name)
+    return names
+
+
+def test_the_lock_holds_exactly_the_stages_of_the_pipeline() -> None:
+    lock = yaml.safe_load((ROOT / "dvc.lock").read_text())
+    locked = set(lock["stages"])
+    expected = stage_instance_names()
+    assert not locked - expected, f"dvc.lock keeps stages dvc.yaml no longer has: "\
+        f"{sorted(locked - expected)}; run `python ci/prune_lock.py`"
+    assert not expected - locked, f"dvc.lock lacks {sorted(expected - locked)}; run dvc repro"
+
+
+def test_multistep_stages_depend_on_their_base_model() -> None:
+    for deps, outs in zip(expanded("train-ms", "deps"), expanded("train-ms", "outs"),
+                          strict=True):
+        (out,) = outs
+        base = out.replace("_ms.zarr", ".zarr")
+        assert base in deps and out.endswith("_ms.zarr")
 
 
 def test_train_without_rbf_has_no_rbf_dependency() -> None:
@@ -173,6 +206,7 @@ def test_the_stages_cover_the_study() -> None:
     assert len(instances("train")) == n_entries * len(PARAMS["models"])
     assert len(instances("train-rbf")) == n_entries * len(PARAMS["rbf_models"])
     assert len(instances("cluster-rbf")) == n_entries * len(PARAMS["rbf_models"])
+    assert len(instances("train-ms")) == n_entries * len(PARAMS["multistep"])
 
 
 def test_data_dependencies_are_outputs_of_other_stages() -> None:

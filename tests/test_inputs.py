@@ -278,7 +278,10 @@ def test_peg_with_inputs_trains_on_the_strided_model_step(tmp_path: Path) -> Non
 ])
 def test_autonomous_drops_keep_the_bytes_they_had_before_inputs(
         module: str, duration: float, digest: str) -> None:
-    # sha256 of x of 3 default drops (seed 0) from the code before inputs existed
+    # sha256 of x of 3 default drops (seed 0) from the code before inputs existed. Since
+    # issue 21 the streams are keyed by the study entry, not the module; an entry named
+    # after its module (`block`, `peg`) draws what the module-keyed streams drew, so these
+    # digests stand (the variants block_u, peg_u and peg_wide got new drops)
     import hashlib
 
     cls = get_system(module)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import errno
 import hashlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -149,6 +150,85 @@ def test_too_big_for_memory_is_refused_before_loading(study: Study, monkeypatch)
         koop("cluster-rbf", "--model", "rbf", *common(study)),
         "array 'train/x' needs 15.8 KiB of memory, more than 80% of the 3.9 KiB free",
     )
+
+
+# --- damaged metadata: a zarr.json anywhere in an artefact ----------------------------
+
+DAMAGES = {
+    "truncated": lambda raw: raw[: len(raw) // 2],
+    "empty": lambda raw: b"",
+    "not_json": lambda raw: b"<html>503 Service Unavailable</html>\n",
+}
+"""What a killed copy, a full disk or a proxy's error page leaves of a zarr.json."""
+
+METADATA = {
+    # artefact -> (its path under data/block, the command that reads it, what remakes it,
+    # the zarr.json of its root group, of a nested group and of an array)
+    "trajectories": ("trajectories.zarr", ["cluster-rbf", "--model", "rbf"],
+                     "`koop simulate --system block`",
+                     {"root": "zarr.json", "nested": "train/zarr.json",
+                      "array": "val/x/zarr.json"}),
+    "rbf": ("rbf/rbf.zarr", ["train", "--model", "rbf"],
+            "`koop cluster-rbf --system block --model rbf`",
+            {"root": "zarr.json", "nested": "member0/zarr.json",
+             "array": "member0/centers/zarr.json"}),
+    "model": ("models/dmd.zarr", ["evaluate"], "`koop train --system block --model dmd`",
+              {"root": "zarr.json", "nested": "member0/lift/zarr.json",
+               "array": "member0/K/zarr.json"}),
+}
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+@pytest.mark.parametrize("where", ["root", "nested", "array"])
+@pytest.mark.parametrize("artefact", sorted(METADATA))
+def test_damaged_metadata_is_one_error_line(study: Study, artefact: str, where: str,
+                                            damage: str) -> None:
+    # issue 20: a truncated zarr.json ended `koop evaluate` in a JSONDecodeError traceback
+    folder, command, remake, files = METADATA[artefact]
+    path = study.data / "block" / folder
+    meta = path / files[where]
+    assert meta.is_file(), f"the {artefact} artefact has no {files[where]}"
+    meta.write_bytes(DAMAGES[damage](meta.read_bytes()))
+    metrics = study.data / "block" / "metrics.json"
+    before = metrics.read_bytes()
+    one_error_line(
+        koop(*command, *common(study)),
+        f"{path}: metadata file {files[where]!r}", f"rerun {remake} to remake it",
+    )
+    assert metrics.read_bytes() == before
+
+
+@pytest.mark.parametrize("damage", sorted(DAMAGES))
+@pytest.mark.parametrize("name", ["zarr.json", "rbf/zarr.json", "rbf/x_pred/zarr.json"])
+def test_damaged_evaluation_metadata_names_it_and_its_command(study: Study, name: str,
+                                                              damage: str) -> None:
+    # the report reads eval.zarr and shows a reader's error in the document, not as exit 2
+    from koopcli.io.artefacts import read_eval
+
+    path = study.data / "block" / "eval.zarr"
+    (path / name).write_bytes(DAMAGES[damage]((path / name).read_bytes()))
+    with pytest.raises(store.ArtefactError) as caught:
+        read_eval(path, "block")
+    message = str(caught.value)
+    assert message.startswith(f"{path}: metadata file {name!r}") and "\n" not in message
+    assert message.endswith("rerun `koop evaluate --system block` to remake it")
+
+
+@pytest.mark.parametrize(("raw", "fault"), [
+    (b"", "is empty"),
+    (b"  \n", "is empty"),
+    (b'{"zarr_format": 3, "node_type": "gro', "is not valid JSON (truncated"),
+    (b"\x00\xff\xfe", "is not UTF-8 text"),
+    (b"[1, 2]", "is JSON but not an object"),
+    (b'{"zarr_format": 2}', "is not zarr v3 metadata"),
+])
+def test_every_metadata_fault_is_named(tmp_path: Path, raw: bytes, fault: str) -> None:
+    path = tmp_path / "m.zarr"
+    store.write_group(path, "model", {"member0": {"K": np.eye(2)}}, {})
+    (path / "member0" / "K" / "zarr.json").write_bytes(raw)
+    with pytest.raises(store.ArtefactError, match="metadata file 'member0/K/zarr.json' "
+                       + re.escape(fault)):
+        store.open_group(path, "model", "`make it`")
 
 
 # --- staleness by own params ---------------------------------------------------------

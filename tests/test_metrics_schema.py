@@ -13,7 +13,7 @@ from koopcli.metrics_schema import TO_END, load_metrics, parse_headline_view, pa
 from koopcli.params import load_params
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = [ROOT / "data" / e / "metrics.json" for e in ("block", "peg", "peg_wide")]
+SHIPPED = [ROOT / "data" / e / "metrics.json" for e in ("block", "block_u", "peg", "peg_u")]
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.parent.name)

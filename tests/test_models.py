@@ -61,7 +61,11 @@ def rbf(training: TrainingSet) -> RbfLift:
 def fit(name: str, training: TrainingSet, rbf: RbfLift, seed: int = 0):
     spec = MODELS[name]
     config = spec.estimator.Config.model_validate(tiny_config(name))
-    context = FitContext(seed=seed, rbf=rbf if spec.uses_rbf else None, device="cpu")
+    # dt: smooth_block's step, as `koop train` passes the model step (cv needs it)
+    # a refining model (<base>_ms) starts from its base's fit, as `koop train` loads it
+    base = fit(spec.refines, training, rbf, seed).model if spec.refines else None
+    context = FitContext(seed=seed, rbf=rbf if spec.uses_rbf else None, device="cpu",
+                         dt=0.02, base=base)
     return spec.estimator(config).fit(training, context)
 
 

@@ -119,6 +119,90 @@ def test_dvc_exp_run_set_reaches_every_key(path: Path, tmp_path: Path) -> None:
     assert changed.evaluate.n_boot == 321
 
 
+# --- one definition per physics: variants merge their base (issue 20) --------------------
+
+VARIANTS = {
+    # variant -> (its base, every key it states itself, with the value it sets)
+    "block_u": ("block", {
+        "excitation": {"u_max": [9.81], "hold_range": [0.05, 0.5], "p_zero": 0.2},
+        "n_train": 200,
+    }),
+    "peg_u": ("peg", {
+        "excitation": {"u_max": [0.3, 0.5], "hold_range": [0.01, 0.05], "step_multiple": 5},
+        "n_train": 400, "n_val": 80,
+    }),
+}
+
+PEG_U = {
+    # the resolved simulate.peg_u as it was written out in full before the merge keys
+    "n_train": 400, "n_val": 80, "duration": 0.2, "dt": 0.0001, "rtol": 1e-08,
+    "atol": 1e-10, "velocity_atol": 1e-08, "integrator": "fast",
+    "excitation": {"u_max": [0.3, 0.5], "hold_range": [0.01, 0.05], "p_zero": 0.2,
+                   "step_multiple": 5},
+    "peg_width": 0.02, "peg_length": 0.06, "peg_mass": 0.1, "clearance": 0.001,
+    "chamfer_width": 0.005, "chamfer_angle_deg": 50.0, "radius_c": 0.001, "radius_a": 0.001,
+    "hole_depth": 0.04, "stiffness": 1000000.0, "damping": 200.0,
+    "contact_model": "kelvin_voigt", "hunt_crossley_damping": 1.5,
+    "friction_coefficient": 0.4, "friction_velocity": 0.001, "gravity": 9.81,
+    "drop_height": [0.002, 0.02], "landing_fraction": [0.1, 0.9], "tilt_max_deg": 3.0,
+    "xdot_range": [0.0, 0.0], "ydot_range": [0.0, 0.0], "thetadot_range": [0.0, 0.0],
+    "settle_after_two_point": 0.005, "domain_tilt_max_deg": 20.0, "wedge_slide_max": 0.0005,
+}
+
+
+def _own_keys(text: str, section: str, entry: str) -> list[str]:
+    """The keys ``section.entry`` writes itself in YAML ``text`` (not those it merges)."""
+    node = yaml.compose(text)
+    for name in (section, entry):
+        node = next(v for k, v in node.value if k.value == name)
+    return [k.value for k, _ in node.value if k.value != "<<"]
+
+
+def test_shipped_variants_state_only_what_differs_from_their_base() -> None:
+    text = SHIPPED[0].read_text()
+    raw = yaml.safe_load(text)["simulate"]
+    for variant, (base, differs) in VARIANTS.items():
+        assert sorted(_own_keys(text, "simulate", variant)) == sorted(differs), variant
+        assert raw[variant] == {**raw[base], **differs}, variant
+
+
+def test_shipped_peg_u_resolves_to_the_values_it_had_written_out() -> None:
+    resolved = load_params(SHIPPED[0]).resolved()["simulate"]
+    assert {k: resolved["peg_u"][k] for k in PEG_U} == PEG_U
+    peg = resolved["peg"]
+    assert {k: v for k, v in resolved["peg_u"].items() if k not in VARIANTS["peg_u"][1]} == {
+        k: v for k, v in peg.items() if k not in VARIANTS["peg_u"][1]}
+
+
+def test_dvc_set_on_a_variant_leaves_its_base_and_the_other_variants(tmp_path: Path) -> None:
+    """DVC's -S rewrites the file with ruamel: it keeps the merge keys but writes each
+    variant's inherited keys out (same values); only the key that was set changes."""
+    from dvc.utils.hydra import apply_overrides
+
+    copy_path = tmp_path / "params.yaml"
+    copy_path.write_text(SHIPPED[0].read_text())
+    apply_overrides(copy_path, ["simulate.peg_u.stiffness=2e6"])
+    assert "<<: *peg" in copy_path.read_text()
+    before = load_params(SHIPPED[0]).resolved()["simulate"]
+    after = load_params(copy_path).resolved()["simulate"]
+    assert after["peg_u"] == {**before["peg_u"], "stiffness": 2e6}
+    assert {e: v for e, v in after.items() if e != "peg_u"} == {
+        e: v for e, v in before.items() if e != "peg_u"}
+
+
+def test_the_peg_wide_study_keeps_the_peg_physics() -> None:
+    """peg_wide moved to studies/peg_wide.yaml (the 30-minute budget): its physics is the
+    peg's, and it differs only in the task window, the drop length and its size."""
+    wide = load_params(SHIPPED[0].parent / "studies" / "peg_wide.yaml")
+    resolved = wide.resolved()["simulate"]["peg_wide"]
+    peg = load_params(SHIPPED[0]).resolved()["simulate"]["peg"]
+    differs = {"settle_after_two_point": None, "domain_tilt_max_deg": None,
+               "n_train": 300, "n_val": 60, "duration": 0.4}
+    assert {k: resolved[k] for k in differs} == differs
+    assert {k: v for k, v in resolved.items() if k not in differs} == {
+        k: v for k, v in peg.items() if k not in differs}
+
+
 def test_tiny_params_validate() -> None:
     params = parse_params(tiny_params_dict())
     assert isinstance(params, Params)

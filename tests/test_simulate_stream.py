@@ -4,6 +4,7 @@ zarr chunks to the in-memory result."""
 
 from __future__ import annotations
 
+import copy
 import shutil
 from pathlib import Path
 from typing import Any
@@ -40,10 +41,27 @@ def peg_params(tmp_path: Path) -> Path:
     return write_params(tmp_path / "params.yaml", raw)
 
 
+def two_entry_params(tmp_path: Path, n_train: tuple[int, int] = (6, 6), n_val: int = 3,
+                     excitation: bool = False) -> Path:
+    """Entries ``a`` and ``b`` of the block module with the same physics (``n_train`` of
+    each may differ, as peg_u's 400 against peg's 2000)."""
+    raw = tiny_params_dict()
+    raw["systems"] = {"a": "block", "b": "block"}
+    for name in ("simulate", "cluster_rbf", "train"):
+        block = raw[name].pop("block")
+        raw[name] = {"a": block, "b": copy.deepcopy(block)}
+    for entry, n in zip(("a", "b"), n_train, strict=True):
+        raw["simulate"][entry].update(n_train=n, n_val=n_val, duration=0.3)
+        if excitation:
+            raw["simulate"][entry]["excitation"] = {"u_max": [9.81]}
+    return write_params(tmp_path / "params.yaml", raw)
+
+
 def stored(path: Path, entry: str) -> dict[str, dict[str, np.ndarray]]:
     data = read_trajectories(path, entry)
     return {
-        name: {"t": s.t, "x": s.x, **s.per_sample, **s.per_trajectory}
+        name: {"t": s.t, "x": s.x, **({} if s.u is None else {"u": s.u}), **s.per_sample,
+               **s.per_trajectory}
         for name, s in (("train", data.train), ("val", data.val))
     }
 
@@ -52,7 +70,7 @@ def reference(params_path: Path, entry: str) -> dict[str, dict[str, Any]]:
     p = load_params(params_path)
     config = p.simulation(entry)
     sim = get_system(p.module(entry))(config)
-    return simulate_in_memory(sim, p.seed, p.module(entry), config.n_train, config.n_val,
+    return simulate_in_memory(sim, p.seed, entry, config.n_train, config.n_val,
                               config.time_grid())
 
 
@@ -109,6 +127,40 @@ def test_per_drop_seeds_do_not_depend_on_n_train(tmp_path: Path) -> None:
     small = reference(block_params(tmp_path, n_train=5, n_val=2), "block")
     big = reference(block_params(tmp_path, n_train=7, n_val=2), "block")
     assert np.array_equal(small["train"]["x"][:, 0], big["train"]["x"][:5, 0])
+
+
+def _shared_rows(a: np.ndarray, b: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs (i, j) with row ``a[i]`` equal to ``b[j]`` (to 1e-12: LSODA's first sample is
+    its own interpolation at t_0)."""
+    close = np.abs(a[:, None, :] - b[None, :, :]).max(axis=-1) <= 1e-12
+    return [(int(i), int(j)) for i, j in zip(*np.nonzero(close), strict=True)]
+
+
+@pytest.mark.parametrize(("n_train", "excitation"), [((6, 6), False), ((3, 6), True)])
+def test_entries_of_one_module_draw_independent_drops(
+        tmp_path: Path, n_train: tuple[int, int], excitation: bool) -> None:
+    # issue 21: streams keyed by module gave `a` and `b` the same drops, and the validation
+    # drops of the smaller entry (drops 3-5) were training drops 3-5 of the larger one, as
+    # peg_u's validation starts were peg's training starts 400-479
+    params = two_entry_params(tmp_path, n_train, excitation=excitation)
+    p = load_params(params)
+    sets = {}
+    for entry in ("a", "b"):
+        out = tmp_path / entry / "trajectories.zarr"
+        simulate.run(p, entry, out, drops_per_chunk=2)
+        sets[entry] = stored(out, entry)
+        assert_same_bytes(sets[entry], reference(params, entry))
+        assert ("u" in sets[entry]["train"]) == excitation
+    x0 = {(e, s): sets[e][s]["x"][:, 0] for e in sets for s in ("train", "val")}
+    for one, other in (("a", "b"), ("b", "a")):
+        assert _shared_rows(x0[one, "val"], x0[other, "train"]) == [], (one, other)
+        assert _shared_rows(x0[one, "train"], x0[other, "train"]) == [], (one, other)
+        assert _shared_rows(x0[one, "val"], x0[other, "val"]) == [], (one, other)
+    if excitation:
+        # the inputs are keyed by entry too
+        for split in ("train", "val"):
+            ua, ub = sets["a"][split]["u"][:, :, 0], sets["b"][split]["u"][:, :, 0]
+            assert not any(np.array_equal(r, q) for r in ua for q in ub), split
 
 
 def test_streamed_peg_equals_the_in_memory_path(tmp_path: Path) -> None:

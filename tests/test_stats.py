@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from koopcli import stats as s
+from koopcli.metrics import t_interval
 
 
 def _diff(err_a: np.ndarray, err_b: np.ndarray, seed: int = 0, **kw) -> s.PairedDifference:
@@ -51,9 +53,10 @@ def test_constant_shift_is_separated(
     n_seeds: int, n_drops: int, shift: float, data_seed: int
 ) -> None:
     rng = np.random.default_rng(data_seed)
-    # seed-to-seed variation below shift / 2, so every seed pair keeps the sign of the shift
+    # seed-to-seed variation well below the shift: the two-level interval counts each model's
+    # seed spread, and with two seeds its t has 1-2 degrees of freedom (t_0.975 up to 12.7)
     base = rng.uniform(0.0, 10.0, size=(1, n_drops))
-    err_b = base + rng.uniform(-0.4 * shift, 0.4 * shift, size=(n_seeds, n_drops))
+    err_b = base + rng.uniform(-0.05 * shift, 0.05 * shift, size=(n_seeds, n_drops))
     err_a = err_b + shift
     diff = _diff(err_a, err_b, n_boot=200)
     assert diff.mean == pytest.approx(shift, abs=1e-12)
@@ -73,11 +76,13 @@ def test_noisy_shift_intervals_bracket_the_true_mean() -> None:
     assert _contains(diff.boot_low, diff.boot_high, 0.3)
     assert diff.t_low > 0 and diff.boot_low > 0
     assert diff.separated and diff.verdict == "a > b"
-    # bootstrap and t intervals of a mean of 60 normal-ish samples nearly agree
-    assert diff.boot_high - diff.boot_low == pytest.approx(diff.t_high - diff.t_low, rel=0.2)
+    # one seed each: bootstrap and t intervals of a mean of 60 normal-ish samples nearly agree
+    one = _diff(err_a[:1], err_b[:1], seed=4)
+    assert _contains(one.t_low, one.t_high, 0.3) and one.separated
+    assert one.boot_high - one.boot_low == pytest.approx(one.t_high - one.t_low, rel=0.2)
 
 
-def test_one_lucky_seed_pair_prevents_separation() -> None:
+def test_one_lucky_seed_prevents_separation() -> None:
     rng = np.random.default_rng(5)
     base = rng.uniform(1.0, 2.0, size=40)
     err_a = np.stack([base - 0.2 + rng.normal(0, 0.01, 40) for _ in range(3)])
@@ -85,40 +90,70 @@ def test_one_lucky_seed_pair_prevents_separation() -> None:
     err_b = np.stack([base, base, base - 0.3]) + rng.normal(0, 0.01, (3, 40))
     diff = _diff(err_a, err_b)
     assert diff.mean == pytest.approx(-0.1, abs=0.01)
-    assert diff.t_high < 0 and diff.boot_high < 0
+    # over drops alone (seeds averaged first, as before issue 21) the pair looks separated
+    drops_only = t_interval(err_a.mean(axis=0) - err_b.mean(axis=0))
+    assert drops_only.high < 0
     positive = [i for i, d in enumerate(diff.seed_diffs) if d > 0]
     assert positive == [2, 5, 8]  # (i, 2) for every seed i of a, row-major
-    assert not diff.separated
+    # the seed variance of b (per-seed means base, base, base - 0.3) widens both intervals
+    assert diff.seeds_sampled
+    assert diff.t_low < 0 < diff.t_high and diff.boot_low < 0 < diff.boot_high
+    assert not diff.separated and not diff.separated_unadjusted
     assert diff.verdict == "not separated"
-    assert "seeds disagree" in s.not_separated_reason(diff)
+    assert s.not_separated_reason(diff) == "t and bootstrap intervals contain 0"
 
 
-def test_non_finite_drops_are_excluded() -> None:
+def _diverging_pair() -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(6)
     err_a = rng.uniform(0.0, 1.0, size=(2, 12))
     err_b = rng.uniform(0.0, 1.0, size=(3, 12))
     err_a[0, 1] = np.nan
     err_a[1, 4], err_b[2, 4] = np.inf, -np.inf
     err_b[1, 9] = np.inf
+    return err_a, err_b
+
+
+def test_non_finite_drops_are_scored_by_the_cap() -> None:
+    err_a, err_b = _diverging_pair()
     diff = _diff(err_a, err_b, seed=7)
+    cap = max(err_a[np.isfinite(err_a)].max(), err_b[np.isfinite(err_b)].max())
+    capped_a = np.where(np.isfinite(err_a), err_a, cap)
+    capped_b = np.where(np.isfinite(err_b), err_b, cap)
+    assert diff.n_drops == 12
+    assert (diff.n_diverged_a, diff.n_diverged_b) == (2, 2)
+    assert diff == _diff(capped_a, capped_b, seed=7, n_diverged=(2, 2))
+    expected = capped_a.mean(axis=0) - capped_b.mean(axis=0)
+    assert diff.mean == pytest.approx(expected.mean(), rel=1e-12)
+
+
+def test_non_finite_drops_are_excluded_on_request() -> None:
+    err_a, err_b = _diverging_pair()
+    diff = _diff(err_a, err_b, seed=7, diverged="drop")
     keep = np.ones(12, dtype=bool)
     keep[[1, 4, 9]] = False
     clean = _diff(err_a[:, keep], err_b[:, keep], seed=7)
     assert diff.n_drops == 9
-    assert diff == clean
+    assert diff == replace(clean, n_diverged_a=2, n_diverged_b=2)
     expected = err_a[:, keep].mean(axis=0) - err_b[:, keep].mean(axis=0)
     assert diff.mean == pytest.approx(expected.mean(), rel=1e-12)
+    with pytest.raises(ValueError, match="diverged must be one of"):
+        _diff(err_a, err_b, diverged="ignore")
 
 
 def test_fewer_than_two_finite_drops_give_nan_intervals() -> None:
     err_a = np.array([[1.0, np.nan, 3.0]])
     err_b = np.array([[0.5, 1.0, np.inf]])
-    diff = _diff(err_a, err_b)
+    diff = _diff(err_a, err_b, diverged="drop")
     assert diff.n_drops == 1
     assert diff.mean == pytest.approx(0.5)
     assert all(np.isnan([diff.t_low, diff.t_high, diff.boot_low, diff.boot_high]))
+    assert np.isnan(diff.p_value) and np.isnan(diff.p_holm)
     assert not diff.separated and diff.verdict == "not separated"
-    empty = _diff(np.array([np.nan, 1.0]), np.array([1.0, np.nan]))
+    # capped (the default), every drop is scored: a = [1, 3, 3], b = [0.5, 1, 3]
+    capped = _diff(err_a, err_b)
+    assert capped.n_drops == 3 and capped.mean == pytest.approx(2.5 / 3)
+    # nothing finite at all: nothing to cap with, no drop to score
+    empty = _diff(np.array([np.nan, np.inf]), np.array([np.inf, np.nan]))
     assert empty.n_drops == 0 and np.isnan(empty.mean) and not empty.separated
     assert json.loads(json.dumps(empty.to_dict(), allow_nan=False))["mean"] is None
     assert "only 0 finite drops" in s.separation_sentence([empty], "h = 1")
@@ -171,7 +206,9 @@ def test_compare_all_pairs_are_independent_of_other_models() -> None:
         ("dkn", "combined"),
     ]
     two = s.compare_all({k: errors[k] for k in ("rbf", "dkn")}, n_boot=300, seed=2)
-    assert len(two) == 1 and two[0] == three[0]
+    # only the Holm adjustment depends on the family (nothing diverged here: no cap)
+    assert len(two) == 1 and two[0] == replace(three[0], p_holm=two[0].p_value, family_size=1)
+    assert three[0].family_size == 3 and three[0].p_holm >= three[0].p_value
     assert s.compare_all(errors, n_boot=300, seed=3)[0] != three[0]
 
 
@@ -221,7 +258,8 @@ def test_separation_sentence_lists_separated_pairs_first() -> None:
     assert [d.separated for d in diffs] == [False, True, True]
     text = s.separation_sentence(diffs, "h = 10")
     assert text.startswith("At h = 10: rbf > combined (")
-    assert "same sign for all 9 seed pairs" in text
+    assert "seeds sampled (3 and 3)" in text and "Holm-adjusted" in text
+    assert "over 3 pairs" in text
     assert text.index("dkn > combined") < text.index("rbf and dkn are not separated")
-    assert "contain" in text and "95% paired t [" in text and text.endswith(").")
+    assert "contain" in text and "95% t with seed variance [" in text and text.endswith(").")
     assert s.separation_sentence([], "h = 10") == "At h = 10: no model pairs to compare."

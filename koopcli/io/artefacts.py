@@ -242,11 +242,9 @@ class TrajectorySet:
 def _content_fingerprint(art: Artefact) -> str:
     digests = {}
     for split in ("train", "val"):
-        try:
-            group = art.group[split]
-        except KeyError:
-            raise art.corrupt(f"has no group {split!r}") from None
-        for name in sorted(group.array_keys()):
+        arrays, _ = art.children(split)
+        group = art.subgroup(split)
+        for name in arrays:
             digests[f"{split}/{name}"] = dict(group[name].attrs).get("digest")
     return fingerprint_of(art.attr("fingerprint", str), digests)
 

@@ -15,6 +15,9 @@ Writing:
   another process), so a writer holds one chunk in memory, not the whole artefact.
 
 Reading (``open_group`` / ``Artefact``):
+- A ``zarr.json`` anywhere in the artefact (the root group, a subgroup, an array) that is
+  empty, truncated or not a zarr v3 JSON document is an ``ArtefactError`` that names the
+  file and the command that remakes it, before zarr parses any of them.
 - A chunk that is missing, fails its checksum or no longer matches the digest is an
   ``ArtefactError`` that names the array and the command that remakes it.
 - So is a non-finite value where the artefact promised finite values, or an array too big
@@ -488,18 +491,34 @@ class Artefact:
         self._check_values(name, record, digest, all_finite, finite)
         return node
 
+    def subgroup(self, name: str) -> zarr.Group:
+        """Subgroup ``name`` (``a/b`` for nested ones)."""
+        try:
+            node = self.group[name]
+        except KeyError:
+            raise self.corrupt(f"has no group {name!r}") from None
+        except Exception as exc:  # noqa: BLE001 - broken metadata of any kind
+            raise self.corrupt(f"group {name!r} has unreadable metadata ({exc})") from None
+        if not isinstance(node, zarr.Group):
+            raise self.corrupt(f"{name!r} is not a group")
+        return node
+
+    def children(self, name: str) -> tuple[list[str], list[str]]:
+        """(array names, subgroup names) of subgroup ``name``, sorted."""
+        node = self.subgroup(name)
+        try:
+            return sorted(node.array_keys()), sorted(node.group_keys())
+        except Exception as exc:  # noqa: BLE001 - a member's metadata is broken
+            raise self.corrupt(f"group {name!r} has a member with unreadable metadata "
+                               f"({exc})") from None
+
     def tree(self, prefix: str, finite: bool | None = None) -> dict[str, Any]:
         """Every array under subgroup ``prefix``, loaded into nested dicts."""
-        try:
-            node = self.group[prefix]
-        except KeyError:
-            raise self.corrupt(f"has no group {prefix!r}") from None
-        if not isinstance(node, zarr.Group):
-            raise self.corrupt(f"{prefix!r} is not a group")
+        arrays, groups = self.children(prefix)
         out: dict[str, Any] = {
-            name: self.array(f"{prefix}/{name}", finite=finite) for name in node.array_keys()
+            name: self.array(f"{prefix}/{name}", finite=finite) for name in arrays
         }
-        for name in node.group_keys():
+        for name in groups:
             out[name] = self.tree(f"{prefix}/{name}", finite)
         return out
 
@@ -517,8 +536,51 @@ class Artefact:
         return ArtefactError(f"{self.path}: {why}{tail}")
 
 
+METADATA = "zarr.json"
+NODE_TYPES = ("group", "array")
+
+
+def _metadata_fault(meta: Path) -> str | None:
+    """What is wrong with zarr v3 metadata file ``meta``, or ``None`` if it is sound."""
+    try:
+        raw = meta.read_bytes()
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or type(exc).__name__})"
+    if not raw.strip():
+        return "is empty"
+    try:
+        doc = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        return "is not UTF-8 text (overwritten)"
+    except json.JSONDecodeError as exc:
+        return f"is not valid JSON (truncated or overwritten: {exc})"
+    if not isinstance(doc, dict):
+        return f"is JSON but not an object ({type(doc).__name__})"
+    if doc.get("zarr_format") != 3 or doc.get("node_type") not in NODE_TYPES:
+        return (f"is not zarr v3 metadata (zarr_format {doc.get('zarr_format')!r}, node_type "
+                f"{doc.get('node_type')!r})")
+    return None
+
+
+def check_metadata(path: Path, made_by: str) -> None:
+    """Every ``zarr.json`` under artefact ``path`` (root, subgroups, arrays) is a zarr v3
+    JSON object, or an ``ArtefactError`` names the first bad one and ``made_by``.
+
+    zarr parses a node's metadata only when it is opened, deep inside a read and with
+    ``JSONDecodeError``s of its own; reading every one first makes a damaged file anywhere
+    one error line, whichever reader meets it.
+    """
+    for meta in sorted(path.rglob(METADATA)):
+        fault = _metadata_fault(meta)
+        if fault is not None:
+            where = meta.relative_to(path).as_posix()
+            raise ArtefactError(f"{path}: metadata file {where!r} {fault}; rerun {made_by} "
+                                "to remake it")
+
+
 def open_group(path: str | Path, kind: str, made_by: str) -> Artefact:
-    """Open an artefact written by ``write_group``, checking it exists, its kind and schema.
+    """Open an artefact written by ``write_group``, checking it exists, every metadata file
+    parses, its kind and schema.
 
     ``made_by`` names the command that makes it, for the error message.
     """
@@ -527,6 +589,9 @@ def open_group(path: str | Path, kind: str, made_by: str) -> Artefact:
         raise ArtefactError(f"{path}: not found; run {made_by} first")
     if not path.is_dir():
         raise ArtefactError(f"{path}: is a file, not a zarr group; rerun {made_by}")
+    if not (path / METADATA).is_file():
+        raise ArtefactError(f"{path}: not a zarr group (no {METADATA}); rerun {made_by}")
+    check_metadata(path, made_by)
     try:
         group = zarr.open_group(store=str(path), mode="r")
     except Exception as exc:  # noqa: BLE001 - zarr raises several types for bad stores

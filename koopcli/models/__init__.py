@@ -21,9 +21,12 @@ from koopcli.models.base import (
     TrainingSet,
 )
 from koopcli.models.combined import Combined
+from koopcli.models.constant_velocity import ConstantVelocity, ConstantVelocityModel
 from koopcli.models.dkn import Dkn
 from koopcli.models.edmd import Dmd, EdmdRbf, Freeze
 from koopcli.models.knn import Knn, NearestTrajectories
+from koopcli.models.knn_state import KnnState, NearestSamples
+from koopcli.models.multistep import MultiStep
 from koopcli.models.poly import Poly
 
 Role = Literal["koopman", "yardstick"]
@@ -41,6 +44,9 @@ class ModelSpec:
     deep: bool = False
     """Trains with torch: its params carry ``device``; imported lazily."""
     colour: str = "tab:green"
+    refines: str | None = None
+    """The model whose fitted artefact this one starts from (``<base>_ms``: list the base
+    under ``multistep``)."""
 
 
 MODELS: dict[str, ModelSpec] = {
@@ -50,6 +56,16 @@ MODELS: dict[str, ModelSpec] = {
                            uses_rbf=True, colour="tab:cyan"),
     "rbf_uniform": ModelSpec(EdmdRbf, "EDMD on RBFs drawn uniformly in the data box "
                              "(placement baseline)", uses_rbf=True, colour="tab:gray"),
+    "rbf_ms": ModelSpec(MultiStep, "rbf refined on multi-step rollouts (same lift)",
+                        colour="navy", refines="rbf"),
+    "rbf_large_ms": ModelSpec(MultiStep, "rbf_large refined on multi-step rollouts",
+                              colour="teal", refines="rbf_large"),
+    "rbf_uniform_ms": ModelSpec(MultiStep, "rbf_uniform refined on multi-step rollouts",
+                                colour="dimgray", refines="rbf_uniform"),
+    "poly_ms": ModelSpec(MultiStep, "poly refined on multi-step rollouts (same monomials)",
+                         colour="darkolivegreen", refines="poly"),
+    "dmd_ms": ModelSpec(MultiStep, "DMD on [x, 1] refined on multi-step rollouts",
+                        role="yardstick", colour="indigo", refines="dmd"),
     "poly": ModelSpec(Poly, "EDMD on monomials of the standardised state", colour="tab:olive"),
     "dkn": ModelSpec(Dkn, "Deep Koopman Network, eq. (4)", deep=True, colour="tab:orange"),
     "combined": ModelSpec(Combined, "DKN with the fixed RBFs in the lift, eq. (4) with "
@@ -60,12 +76,23 @@ MODELS: dict[str, ModelSpec] = {
                      role="yardstick", colour="tab:brown"),
     "freeze": ModelSpec(Freeze, "the initial state held: x_t = x_0", role="yardstick",
                         colour="black"),
+    "knn_state": ModelSpec(KnnState, "mean future of the k nearest training samples, "
+                           "shifted to start at the state", role="yardstick",
+                           colour="sienna"),
+    "cv": ModelSpec(ConstantVelocity, "constant velocity: q += dt qdot, qdot held",
+                    role="yardstick", colour="goldenrod"),
 }
 
 FITTED: dict[str, type[FittedModel]] = {
-    cls.kind: cls for cls in (LinearKoopman, NearestTrajectories)
+    cls.kind: cls for cls in (LinearKoopman, NearestTrajectories, NearestSamples,
+                              ConstantVelocityModel)
 }
 """Fitted-model types by the ``kind`` stored with their arrays."""
+
+
+def multistep_name(base: str) -> str:
+    """The registry name of the multi-step refinement of ``base``."""
+    return f"{base}_ms"
 
 
 def get_model(name: str) -> ModelSpec:
@@ -88,4 +115,5 @@ __all__ = [
     "ModelSpec",
     "TrainingSet",
     "get_model",
+    "multistep_name",
 ]

@@ -232,6 +232,10 @@ class FitContext:
     fingerprint: str = ""
     params_path: str = ""
     """Where the model's params live (``train.block.dkn``), for error messages."""
+    dt: float | None = None
+    """The model's time step, s (output interval times stride); ``None`` when unknown."""
+    base: FittedModel | None = None
+    """The fitted member a refining model starts from (the one-step fit of ``<base>_ms``)."""
 
 
 class FittedModel(ABC):

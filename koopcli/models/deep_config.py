@@ -57,6 +57,13 @@ class DeepKoopmanConfig(ModelConfig):
     patience: int = Field(
         8, ge=1, description="stop after this many epochs without a better validation loss"
     )
+    min_delta: float = Field(
+        0.0,
+        ge=0,
+        lt=1,
+        description="relative improvement of the best validation loss that resets the "
+        "patience (0: any improvement)",
+    )
     val_fraction: float = Field(
         0.1,
         ge=0,
@@ -104,6 +111,8 @@ class DeepKoopmanConfig(ModelConfig):
         out = handler(self)
         if out.get("stream_from_zarr") is False:
             out.pop("stream_from_zarr")
+        if out.get("min_delta") == 0.0:
+            out.pop("min_delta")
         return out
 
     @field_validator("refit_ridge")

@@ -153,7 +153,7 @@ def fit_deep_koopman(
             row = trainer.run_epoch(trainer.state.epoch_done + 1)
             if ckpt is not None:
                 save_checkpoint(ckpt, trainer.payload(context.fingerprint, structure))
-            if context.progress is not None:
+            if row is not None and context.progress is not None:
                 context.progress(
                     int(row["epoch"]), cfg.max_epochs, {k: row[k] for k in _PROGRESS_KEYS}
                 )
@@ -171,7 +171,9 @@ def fit_deep_koopman(
         "best_epoch": state.best_epoch,
         "best_val_loss": state.best_val,
         "epochs_run": state.epoch_done,
-        "stopped_early": state.epoch_done < cfg.max_epochs,
+        "stopped_epoch": state.stopped_epoch,
+        "stop_reason": state.stop_reason,
+        "stopped_early": state.stop_reason != "max_epochs",
         "resumed_from_epoch": resumed_from,
         "device": context.device,
         "n_lift": model.n_lift,

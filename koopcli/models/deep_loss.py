@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from koopcli.models.deep_net import DeepKoopmanNet
@@ -81,15 +82,24 @@ def rollout_sq_error(
     n_state) from their first states over their task windows (``lengths`` (n,)), under
     their inputs ``u`` (n, n_steps - 1, n_input) for a net with inputs."""
     n = net.n_state
+    err = torch.zeros((), dtype=x.dtype, device=x.device)
+    if not len(lengths):
+        return err, 0
+    # longest first, so the trajectories still inside their windows are a prefix of the
+    # batch: each step multiplies only those (the task windows end at 35-90% of a drop)
+    order = torch.argsort(lengths.cpu(), descending=True, stable=True)
+    live = np.asarray(lengths.cpu())[order.numpy()]
+    order = order.to(x.device)
+    x = x[order]
+    u = u[order] if u is not None else None
     z = net.lift_scaled(x[:, 0])
     s = x / net.std
-    err = torch.zeros((), dtype=x.dtype, device=x.device)
     count = 0
-    for t in range(1, int(lengths.max()) if len(lengths) else 0):
-        z = net.K(z) if u is None else net.K(z) + net.B(u[:, t - 1])
-        live = lengths > t
-        err = err + ((z[live, :n] - s[live, t]) ** 2).mean(dim=-1).sum()
-        count += int(live.sum())
+    for t in range(1, int(live[0])):
+        m = int(np.count_nonzero(live > t))
+        z = net.K(z[:m]) if u is None else net.K(z[:m]) + net.B(u[:m, t - 1])
+        err = err + ((z[:, :n] - s[:m, t]) ** 2).mean(dim=-1).sum()
+        count += m
     return err, count
 
 

@@ -53,6 +53,10 @@ class TrainState:
     finished: bool = False
     train_seconds: float = 0.0
     windows: int = 0
+    stop_reason: str = ""
+    """Why the loop ended: "patience", "max_epochs" or "diverged" ("" while it runs)."""
+    stopped_epoch: int = 0
+    """The epoch the loop ended at (for "diverged", the epoch that diverged)."""
 
 
 def _make_scheduler(
@@ -211,24 +215,43 @@ class Trainer:
             st.history[key].append(float(value))
         has_val = self.val_ids is not None
         monitor = row["val_loss"] if has_val else row["train_loss"]
-        if monitor < st.best_val:
+        # an improvement must beat the best by min_delta (relative) to reset the patience
+        if monitor < st.best_val - cfg.min_delta * abs(st.best_val) or (
+            monitor < st.best_val and st.best_state is None
+        ):
             st.best_val, st.best_epoch, st.bad_epochs = monitor, int(row["epoch"]), 0
             st.best_state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
         else:
             st.bad_epochs += 1
         self.step_schedule(monitor)
         st.epoch_done = int(row["epoch"])
-        if (has_val and st.bad_epochs >= cfg.patience) or st.epoch_done >= cfg.max_epochs:
-            st.finished = True
+        if has_val and st.bad_epochs >= cfg.patience:
+            self.stop("patience", st.epoch_done)
+        elif st.epoch_done >= cfg.max_epochs:
+            self.stop("max_epochs", st.epoch_done)
 
-    def run_epoch(self, epoch: int) -> dict[str, float]:
+    def stop(self, reason: str, epoch: int) -> None:
+        self.state.finished, self.state.stop_reason, self.state.stopped_epoch = (
+            True, reason, epoch
+        )
+
+    def run_epoch(self, epoch: int) -> dict[str, float] | None:
+        """One epoch, recorded; ``None`` when it diverged after a finished epoch (the fit
+        then stops with ``stop_reason`` "diverged" and keeps its best state)."""
         t0 = time.perf_counter()
         lr = self.opt.param_groups[0]["lr"]
-        means, n_windows = self.train_epoch(epoch)
-        rho, rho_raw = self.bound_spectrum(epoch)
-        val_loss, val_y, val_roll = self.validate()
-        if self.val_ids is not None and math.isnan(val_loss):
-            raise self._diverged(epoch, math.nan)
+        try:
+            means, n_windows = self.train_epoch(epoch)
+            rho, rho_raw = self.bound_spectrum(epoch)
+            val_loss, val_y, val_roll = self.validate()
+            if self.val_ids is not None and math.isnan(val_loss):
+                raise self._diverged(epoch, math.nan)
+        except TrainingDivergedError:
+            if self.state.best_state is None:
+                raise
+            self.state.train_seconds += time.perf_counter() - t0
+            self.stop("diverged", epoch)
+            return None
         seconds = time.perf_counter() - t0
         self.state.train_seconds += seconds
         row = {

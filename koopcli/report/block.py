@@ -39,6 +39,11 @@ def friction_law(block: SlidingBlock) -> Figure:
     return fig
 
 
+def window_words(cfg: dict) -> str:
+    """Where a block run's scored window ends: the whole run is the task."""
+    return f"the end of the run ({cfg.get('duration', '?')} s)"
+
+
 def block_section(doc: Document, ctx: SystemContext) -> None:
     block = build_system(ctx.data)
     assert isinstance(block, SlidingBlock)

@@ -212,3 +212,150 @@ def phase_bars(phases: Mapping[str, Mapping[str, float | None]], title: str) -> 
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def error_vs_horizon(
+    series: Mapping[str, tuple[Sequence[float], Sequence[float | None], Sequence[float | None],
+                               Sequence[float | None]]],
+    dt_model: float,
+    confidence: float,
+    title: str,
+) -> Figure:
+    """Mean error against the prediction horizon with its confidence band, one line per
+    model (yardsticks dashed).
+
+    ``series[model]`` is ``(steps, mean, low, high)``, one value per horizon (steps of the
+    model); ``None`` (a horizon no drop covers, or every drop diverged) leaves a gap.
+    """
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+
+    def arr(values: Sequence[float | None]) -> np.ndarray:
+        return np.array([np.nan if v is None else v for v in values], dtype=np.float64)
+
+    for model, (steps, mean, low, high) in series.items():
+        t = np.asarray(steps, dtype=np.float64) * dt_model * 1e3
+        ax.plot(t, arr(mean), color=colour(model), ls=linestyle(model), marker="o", ms=3,
+                lw=1.3, label=model)
+        ax.fill_between(t, arr(low), arr(high), color=colour(model), alpha=0.15, lw=0)
+    ax.set_yscale("log")
+    ax.set_xlabel("prediction horizon (ms)")
+    ax.set_ylabel("pose normalised RMS error (-)")
+    ax.set_title(f"{title}: mean over drops, {confidence:.0%} band")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return fig
+
+
+PAIR_STATUS = ("separated", "removed_by_holm", "not_separated")
+"""How a pair is drawn in :func:`pairwise_matrix`: separated after Holm's correction,
+separated only before it, or not separated."""
+
+_PAIR_STYLE = {
+    # (colour when the row model is better, when it is worse, hatch)
+    "separated": ("#2166ac", "#b2182b", ""),
+    "removed_by_holm": ("#d1e5f0", "#fddbc7", "///"),
+    "not_separated": ("#f2f2f2", "#f2f2f2", ""),
+}
+
+
+def pair_status(separated: bool, separated_unadjusted: bool) -> str:
+    """One of :data:`PAIR_STATUS`."""
+    if separated:
+        return "separated"
+    return "removed_by_holm" if separated_unadjusted else "not_separated"
+
+
+def pair_cell_style(mean: float, status: str) -> tuple[str, str]:
+    """Face colour and hatch of a cell: blue where the row model has the lower error, red
+    where it has the higher one, strong when separated after Holm, pale and hatched when
+    Holm's correction removed the separation, grey when not separated."""
+    better, worse, hatch = _PAIR_STYLE[status]
+    return (better if mean < 0 else worse), hatch
+
+
+def pairwise_matrix(
+    panels: Mapping[str, tuple[Sequence[str], np.ndarray, Sequence[Sequence[str]]]],
+    title: str,
+) -> Figure:
+    """One matrix per panel: cell (i, j) shows the mean of (error of row model i - error of
+    column model j) over drops, coloured by its sign and its verdict (:func:`pair_cell_style`).
+
+    ``panels[label] = (models, mean, status)``: ``mean`` (n, n) antisymmetric, NaN where a
+    pair is missing, ``status[i][j]`` one of :data:`PAIR_STATUS` (the diagonal is blank).
+    """
+    from matplotlib.patches import Patch, Rectangle
+
+    n_max = max((len(m) for m, _, _ in panels.values()), default=1)
+    size = 0.42 * n_max + 1.6
+    fig, axes = plt.subplots(1, max(1, len(panels)), figsize=(size * len(panels), size + 0.7),
+                             squeeze=False)
+    for ax, (label, (models, mean, status)) in zip(axes[0], panels.items(), strict=False):
+        n = len(models)
+        for i in range(n):
+            for j in range(n):
+                if i == j or not np.isfinite(mean[i, j]):
+                    face, hatch = "white", ""
+                else:
+                    face, hatch = pair_cell_style(float(mean[i, j]), status[i][j])
+                ax.add_patch(Rectangle((j, i), 1, 1, facecolor=face, hatch=hatch,
+                                       edgecolor="0.75", lw=0.5, gid=f"{models[i]}|{models[j]}"))
+                if i != j and np.isfinite(mean[i, j]):
+                    strong = status[i][j] == "separated"
+                    ax.text(j + 0.5, i + 0.5, f"{mean[i, j]:.2g}", ha="center", va="center",
+                            fontsize=6, color="white" if strong else "black")
+        ax.set_xlim(0, n)
+        ax.set_ylim(n, 0)
+        ax.set_xticks(np.arange(n) + 0.5, models, rotation=90, fontsize=7)
+        ax.set_yticks(np.arange(n) + 0.5, models, fontsize=7)
+        ax.set_aspect("equal")
+        ax.set_title(label, fontsize=9)
+    handles = [
+        Patch(facecolor=_PAIR_STYLE["separated"][0], label="row lower, separated after Holm"),
+        Patch(facecolor=_PAIR_STYLE["separated"][1], label="row higher, separated after Holm"),
+        Patch(facecolor=_PAIR_STYLE["removed_by_holm"][0], hatch="///",
+              label="separated before Holm only"),
+        Patch(facecolor=_PAIR_STYLE["not_separated"][0], label="not separated"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=7, frameon=False)
+    fig.suptitle(f"{title}: mean of (row - column) error over drops", fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    return fig
+
+
+def learning_curves(
+    curves: Mapping[str, Mapping[int, tuple[np.ndarray, np.ndarray]]],
+    best: Mapping[str, Mapping[int, int | None]],
+    title: str,
+) -> Figure:
+    """Validation loss per epoch, one panel per model and one line per member, a marker at
+    each member's best epoch (the state kept).
+
+    ``curves[model][member] = (epoch, val_loss)``; ``best[model][member]`` the best epoch
+    (None: not recorded).
+    """
+    n = max(1, len(curves))
+    cols = min(n, 3)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    for ax, (model, members) in zip(axes.flat, curves.items(), strict=False):
+        styles = ("-", "--", ":", "-.")
+        for k, (member, (epoch, loss)) in enumerate(sorted(members.items())):
+            ax.plot(epoch, loss, color=colour(model), ls=styles[k % len(styles)], lw=1.2,
+                    label=f"member {member}")
+            at = best.get(model, {}).get(member)
+            if at is not None and np.any(epoch == at):
+                ax.plot([at], loss[epoch == at][:1], marker="*", ms=10, color="k",
+                        ls="none", label="best epoch" if k == 0 else None)
+        if np.all(np.concatenate([c[1] for c in members.values()]) > 0):
+            ax.set_yscale("log")
+        ax.set_xlabel("epoch (iteration for a multi-step refinement)")
+        ax.set_ylabel("validation loss")
+        ax.set_title(model, fontsize=9)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig

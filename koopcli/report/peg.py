@@ -9,12 +9,37 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from koopcli.metrics_schema import TaskOutcomes
+from koopcli.models import MODELS
 from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
 from koopcli.systems.peg.geometry import PegGeometry, chamfer_outline
 
 MM = 1e3
+OUTCOME_REFERENCE = "knn"
+"""The yardstick whose outcome accuracy is the reference: the lookup table of the nearest
+training drops, which reads outcomes off real drops."""
+MAX_CENTRES_DRAWN = 300
+"""RBF sets with more centres than this are left out of the centres figure (they hide the
+samples); the caption says which."""
+
+
+def window_words(cfg: dict) -> str:
+    """Where a peg drop's scored window ends, from the entry's params."""
+    if cfg.get("settle_after_two_point") is None:
+        end = "the drop's end"
+    else:
+        end = "its first two-point contact"
+    if cfg.get("domain_tilt_max_deg") is not None:
+        end += " (or where it tilts out of the study's domain)"
+    return end
+
+
+def depth_models(names: list[str]) -> list[str]:
+    """Models drawn in the depth scatter: every Koopman model (from the registry's roles)
+    and the outcome reference."""
+    return [n for n in names if (n in MODELS and MODELS[n].role == "koopman")
+            or n == OUTCOME_REFERENCE]
 
 
 def lower_corners(geometry: PegGeometry, x: np.ndarray) -> np.ndarray:
@@ -93,15 +118,16 @@ def example_prediction(
 
 
 def insertion_depths(true_depth: np.ndarray, predicted: dict[str, np.ndarray]) -> Figure:
-    """Histogram of the true depth at first two-point contact, and predicted vs true."""
+    """Histogram of the true insertion depth of every drop, and predicted vs true."""
     fig, (ah, asc) = plt.subplots(1, 2, figsize=(10, 4))
     finite = true_depth[np.isfinite(true_depth)] * MM
     if finite.size:
         ah.hist(finite, bins=20, color="tab:gray")
-    ah.set_xlabel("insertion depth at first two-point contact (mm)")
+    ah.set_xlabel("insertion depth (mm)")
     ah.set_ylabel("drops")
-    ah.set_title(f"true depths ({finite.size} of {true_depth.size} drops reach two-point contact)")
-    ah.title.set_fontsize(9)
+    ah.set_title(f"true insertion depth of all {true_depth.size} drops (at the band two-point "
+                 "contact, else at task end)")
+    ah.title.set_fontsize(8)
     lim = [0.0, 1.0]
     for model, depth in predicted.items():
         both = np.isfinite(depth) & np.isfinite(true_depth)
@@ -144,8 +170,8 @@ def peg_section(doc: Document, ctx: SystemContext) -> None:
     else:
         text += (
             f"A drop's task window ends {cfg['settle_after_two_point'] * 1e3:g} ms after its "
-            "first two-point contact (where the outcome is read) and the error is scored up "
-            "to that contact, the paper's regime. "
+            "first two-point contact (the outcome is read in that settle) and the error is "
+            "scored up to that contact, the paper's regime. "
         )
     if cfg.get("domain_tilt_max_deg") is not None:
         text += (
@@ -165,14 +191,18 @@ def peg_section(doc: Document, ctx: SystemContext) -> None:
     )
     if ctx.rbf:
         samples = ctx.data.train.x[:, ::10].reshape(-1, 6)
-        centres = {k: v.members[0].centers for k, v in ctx.rbf.items() if k != "rbf_large"}
+        centres = {k: v.members[0].centers for k, v in ctx.rbf.items()
+                   if v.members[0].centers.shape[0] <= MAX_CENTRES_DRAWN}
+        left_out = sorted(set(ctx.rbf) - set(centres))
         doc.figure(
             figs.samples_and_centres(
                 samples, centres, (0, 1), ("x (m)", "y (m)"), "Peg: training samples and centres"
             ),
             "Peg: training states (red, every 10th sample) and each model's RBF centres (first "
             "replicate) in the (x, y) plane; theta is left out of the picture but used in the "
-            "clustering (Fig. 5).",
+            "clustering (Fig. 5)."
+            + (f" Sets of more than {MAX_CENTRES_DRAWN} centres not drawn: "
+               f"{', '.join(left_out)}." if left_out else ""),
         )
     if not ctx.results:
         return
@@ -183,8 +213,8 @@ def peg_section(doc: Document, ctx: SystemContext) -> None:
             geometry,
             ctx.t,
             truth[i],
-            {r.name: r.x_pred[i] for r in ctx.results if r.metrics.role == "koopman"
-             or r.name == "knn"},
+            {r.name: r.x_pred[i] for r in ctx.results
+             if r.name in depth_models([q.name for q in ctx.results])},
         ),
         f"Peg: validation drop {i}, true (black) and each model's linear prediction from the "
         "release state (Fig. 6).",
@@ -194,28 +224,46 @@ def peg_section(doc: Document, ctx: SystemContext) -> None:
     if not outcomes:
         return
     first = next(iter(outcomes.values()))
+    doc.heading("Outcomes and insertion depth", 3)
     doc.figure(
         insertion_depths(
             _depths(first.true_depth),
             {m: _depths(o.predicted_depth) for m, o in outcomes.items()
-             if m in ("rbf", "rbf_large", "dkn", "combined", "knn")},
+             if m in depth_models(list(outcomes))},
         ),
-        "Peg: insertion depth at the first two-point contact, true distribution and as "
-        "detected in each model's predicted states (same geometry, first replicate).",
+        "Peg: insertion depth of every drop (at its band two-point contact in the outcome "
+        "window, else at the end of its task), true distribution and as read off each "
+        "Koopman model's and the reference's predicted states (first member; same geometry).",
     )
+    ref = outcomes.get(OUTCOME_REFERENCE)
     rows = []
     for model, o in outcomes.items():
         c = o.confusion
-        rows.append([model, o.accuracy, o.base_rate, *(c[a][b] for a in range(3)
-                                                       for b in range(3)),
-                     o.depth_mae_mm])
+        members = ("-" if o.accuracy_low is None or o.accuracy_high is None
+                   else f"{o.accuracy_low:.2f}-{o.accuracy_high:.2f}")
+        rows.append([model, f"{o.accuracy:.2f}", members, f"{o.base_rate:.2f}",
+                     "-" if ref is None else f"{o.accuracy - ref.accuracy:+.2f}",
+                     *(c[a][b] for a in range(3) for b in range(3)),
+                     o.depth_mae_mm, o.n_contact_mismatch, o.n_diverged])
     classes = first.classes
+    band = "the classifier's band" if first.band_m is None else f"{first.band_m * MM:.2g} mm"
+    n_members = sorted({o.n_members for o in outcomes.values() if o.n_members})
     doc.paragraph(
-        "Outcomes read off each model's predicted states (first replicate) against the "
-        f"truth: {', '.join(classes)}. The base rate is the accuracy of always answering "
-        f"the most common true outcome ({first.majority_class}); a model that does not "
-        "beat it has not learned the outcome."
+        f"Outcomes ({', '.join(classes)}) read off every member's predicted states and off "
+        f"the true states with the same rule: a band two-point contact is both sides of the "
+        f"peg within {band} of the hole boundary. A model's outcome per drop is the majority "
+        f"vote over its members ({'/'.join(map(str, n_members)) or '?'} members); accuracy "
+        "is the vote's, with the range of the members' own accuracies. The base rate is "
+        f"always answering the most common true outcome ({first.majority_class}); "
+        + (f"{OUTCOME_REFERENCE}'s accuracy ({ref.accuracy:.2f}) is the reference of a "
+           "model that reads outcomes off real training drops, and the column gives each "
+           "model's accuracy minus it. " if ref is not None else "")
+        + "Depth MAE is the mean over members of the mean over every drop of |predicted - "
+        "true depth|, a miss or a diverged prediction counted at the hole depth; contact "
+        "mismatches: member-drop pairs where only one of truth and prediction has a band "
+        "two-point contact."
     )
-    header = ["model", "accuracy", "base rate"]
+    header = ["model", "accuracy (vote)", "members' range", "base rate",
+              f"minus {OUTCOME_REFERENCE}"]
     header += [f"true {a[:3]} / pred {b[:3]}" for a in classes for b in classes]
-    doc.table([*header, "depth MAE (mm)"], rows)
+    doc.table([*header, "depth MAE (mm)", "contact mismatches", "diverged"], rows)

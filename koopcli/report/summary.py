@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from koopcli.metrics_schema import Comparison
-from koopcli.stats import PairedDifference, not_separated_reason, separation_sentence
+from koopcli.stats import PairedDifference, not_separated_reason, seed_note
 
 CLAIM = ("combined", "dkn", "rbf")
 """The paper's ordering on the peg (sec. V-C, Fig. 7): combined < DKN < RBF."""
@@ -17,6 +19,17 @@ def to_diff(record: Comparison) -> PairedDifference:
     return PairedDifference(**fields)
 
 
+def flip(d: PairedDifference) -> PairedDifference:
+    """The same comparison read the other way round: ``b - a``."""
+    return replace(
+        d, model_a=d.model_b, model_b=d.model_a, mean=0.0 - d.mean, t_low=0.0 - d.t_high,
+        t_high=0.0 - d.t_low, boot_low=0.0 - d.boot_high, boot_high=0.0 - d.boot_low,
+        seed_diffs=tuple(0.0 - v for v in d.seed_diffs), verdict=d.verdict,
+        n_seeds_a=d.n_seeds_b, n_seeds_b=d.n_seeds_a, n_diverged_a=d.n_diverged_b,
+        n_diverged_b=d.n_diverged_a,
+    )
+
+
 def find(records: list[Comparison], a: str, b: str) -> tuple[PairedDifference, int] | None:
     """The comparison of ``a`` and ``b`` and its orientation (+1: a - b, -1: b - a)."""
     for rec in records:
@@ -27,36 +40,87 @@ def find(records: list[Comparison], a: str, b: str) -> tuple[PairedDifference, i
     return None
 
 
+def oriented(records: list[Comparison], a: str, b: str) -> PairedDifference | None:
+    """The comparison of ``a`` and ``b`` as ``a - b``, whichever order evaluate wrote."""
+    found = find(records, a, b)
+    if found is None:
+        return None
+    d, sign = found
+    return d if sign > 0 else flip(d)
+
+
+def _num(value: float) -> str:
+    return "n/a" if value != value else f"{value:.3g}"  # NaN != NaN
+
+
+def interval_text(d: PairedDifference) -> str:
+    """``mean [t_low, t_high]`` of ``a - b``."""
+    return f"{_num(d.mean)} [{_num(d.t_low)}, {_num(d.t_high)}]"
+
+
+def verdict_text(d: PairedDifference) -> str:
+    """``a < b`` / ``a > b`` when separated after Holm, else why not; with the seed note
+    where the seeds were not sampled."""
+    if d.separated:
+        sign = "<" if d.mean < 0 else ">"
+        note = "" if d.seeds_sampled else seed_note(d)
+        p = f"Holm p = {d.p_holm:.2g}" if d.p_holm == d.p_holm else ""
+        extra = "; ".join(x for x in (p, note) if x)
+        return f"{d.model_a} {sign} {d.model_b} (separated{', ' + extra if extra else ''})"
+    return f"not separated ({not_separated_reason(d)})"
+
+
 def claim_sentence(records: list[Comparison], label: str) -> str:
     """Whether combined < dkn < rbf holds at one horizon, pair by pair."""
     parts = []
     for a, b in zip(CLAIM[:-1], CLAIM[1:], strict=True):
-        found = find(records, a, b)
-        if found is None:
+        d = oriented(records, a, b)
+        if d is None:
             parts.append(f"{a} vs {b}: not both evaluated")
             continue
-        d, sign = found
-        mean = sign * d.mean
-        lo, hi = sorted((sign * d.t_low, sign * d.t_high))
-        if d.separated and mean < 0:
-            verdict = f"{a} < {b} holds (separated)"
+        if d.separated and d.mean < 0:
+            verdict = f"{a} < {b} holds (separated after Holm)"
         elif d.separated:
-            verdict = f"{a} < {b} is reversed: {a} is worse (separated)"
+            verdict = f"{a} < {b} is reversed: {a} is worse (separated after Holm)"
         else:
             verdict = f"{a} and {b} cannot be separated ({not_separated_reason(d)})"
-        parts.append(f"{verdict}, {a} - {b} = {mean:.3g} [{lo:.3g}, {hi:.3g}]")
+        parts.append(f"{verdict}, {a} - {b} = {interval_text(d)}")
     return f"Paper's ordering at {label}: " + "; ".join(parts) + "."
 
 
-def pair_sentence(
-    records: list[Comparison], left: list[str], right: list[str], label: str
-) -> str:
-    """``separation_sentence`` over the comparisons of a model in ``left`` with one in
-    ``right`` (the Koopman models against the yardsticks)."""
-    keep = [
-        to_diff(r)
-        for r in records
-        if (r.model_a in left and r.model_b in right)
-        or (r.model_a in right and r.model_b in left)
-    ]
-    return separation_sentence(keep, label) if keep else ""
+def claim_verdict(records: list[Comparison]) -> str:
+    """One word for the paper's ordering at one horizon: holds, reversed, partly or
+    unresolved (not every pair separated in the paper's direction)."""
+    signs = []
+    for a, b in zip(CLAIM[:-1], CLAIM[1:], strict=True):
+        d = oriented(records, a, b)
+        if d is None:
+            return "not evaluated"
+        signs.append(0 if not d.separated else (1 if d.mean < 0 else -1))
+    if all(s == 1 for s in signs):
+        return "holds"
+    if all(s == -1 for s in signs):
+        return "reversed"
+    if any(s == -1 for s in signs):
+        return "contradicted in part"
+    return "holds in part" if any(signs) else "unresolved"
+
+
+def best_of(means: dict[str, float | None], names: list[str]) -> str | None:
+    """The name in ``names`` with the lowest finite mean (None if none has one)."""
+    scored = [(m, means[m]) for m in names if means.get(m) is not None]
+    return min(scored, key=lambda x: x[1])[0] if scored else None  # type: ignore[arg-type,return-value]
+
+
+def versus_sentence(records: list[Comparison], models: list[str], reference: str,
+                    label: str) -> str:
+    """Each of ``models`` against ``reference`` at one horizon (``model - reference``)."""
+    parts = []
+    for model in models:
+        d = oriented(records, model, reference)
+        if d is None:
+            continue
+        parts.append(f"{model} - {reference} = {interval_text(d)}: {verdict_text(d)}")
+    if not parts:
+        return ""
+    return f"At {label}, against the best yardstick {reference}: " + "; ".join(parts) + "."

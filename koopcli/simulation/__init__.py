@@ -4,8 +4,9 @@ A trajectory set is simulated as chunks of drops that line up with the zarr chun
 arrays, so each chunk is written as soon as it finishes (memory of one chunk, whatever
 ``n_train``) and chunks can run anywhere: in this process (:mod:`.chunks`) or as tasks on a
 ``dask.distributed`` cluster (:mod:`.cluster`, imported only on that path). Drop ``i``
-(over train then val) draws its initial state from its own stream, so the bytes do not
-depend on the chunking or on the cluster.
+(over train then val) of a study entry draws its initial state from its own stream, keyed
+by the entry and ``i``, so the bytes do not depend on the chunking or on the cluster, and
+two entries of one system module never share a drop.
 """
 
 from koopcli.simulation.chunks import (

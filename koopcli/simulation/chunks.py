@@ -1,10 +1,14 @@
 """Chunks of drops and the work of one chunk, in whichever process runs it.
 
 Drop ``i`` is numbered over train then val (``0 .. n_train + n_val - 1``) and draws its
-initial state from ``rng_for(seed, "simulate", module, f"drop{i}")`` and, when the entry
-records inputs (``excitation``), its inputs from ``rng_for(seed, "simulate", module,
-f"drop{i}", "input")``; a system integrates each row of ``x0`` on its own, so a chunk of
-drops gives the same bytes as the whole batch.
+initial state from ``rng_for(seed, "simulate", entry, f"drop{i}")`` and, when the entry
+records inputs (``excitation``), its inputs from ``rng_for(seed, "simulate", entry,
+f"drop{i}", "input")``. The streams are keyed by the study entry, not the system module,
+so two entries of one module (``peg``, ``peg_u``, ``peg_wide``) draw independent drops and
+no entry's validation drop is another entry's training drop (issue 21); an entry named
+after its module (``peg``, ``block``) keeps the drops it had when streams were keyed by
+module. A system integrates each row of ``x0`` on its own, so a chunk of drops gives the
+same bytes as the whole batch.
 """
 
 from __future__ import annotations
@@ -64,25 +68,26 @@ def plan(n_train: int, n_val: int, rows: int) -> list[Chunk]:
     return chunks
 
 
-def initial_states(sim: System, seed: int, module: str, drops: range) -> np.ndarray:
-    """Initial states of ``drops`` (global indices), one stream per drop: (n, n_state)."""
+def initial_states(sim: System, seed: int, entry: str, drops: range) -> np.ndarray:
+    """Initial states of study entry ``entry``'s ``drops`` (global indices), one stream per
+    entry and drop: (n, n_state)."""
     return np.concatenate([
-        sim.sample_initial_states(1, rng_for(seed, "simulate", module, f"drop{i}"))
+        sim.sample_initial_states(1, rng_for(seed, "simulate", entry, f"drop{i}"))
         for i in drops
     ])
 
 
-def drop_inputs(sim: System, seed: int, module: str, drops: range, t: np.ndarray
+def drop_inputs(sim: System, seed: int, entry: str, drops: range, t: np.ndarray
                 ) -> np.ndarray | None:
-    """Excitation inputs of ``drops`` (n, n_steps - 1, n_input), one stream per drop, or
-    ``None`` when the system's config records none."""
+    """Excitation inputs of study entry ``entry``'s ``drops`` (n, n_steps - 1, n_input),
+    one stream per entry and drop, or ``None`` when the system's config records none."""
     exc = sim.config.excitation
     if exc is None:
         return None
     n_int, dt = int(t.size) - 1, float(t[1] - t[0])
     return np.concatenate([
         excitation_inputs(exc, 1, n_int, dt,
-                          rng_for(seed, "simulate", module, f"drop{i}", "input"))
+                          rng_for(seed, "simulate", entry, f"drop{i}", "input"))
         for i in drops
     ])
 
@@ -110,9 +115,11 @@ class Schema:
 
 @dataclass(frozen=True)
 class ChunkJob:
-    """What any process needs to simulate a chunk (picklable, small): the system, the
-    root seed, the output grid and the temporary group the chunk is written into."""
+    """What any process needs to simulate a chunk (picklable, small): the study entry
+    (which keys the drops' streams), its system module and config, the root seed, the
+    output grid and the temporary group the chunk is written into."""
 
+    entry: str
     module: str
     config: SimulationConfig
     seed: int
@@ -135,8 +142,8 @@ def probe(job: ChunkJob) -> Schema:
     """The per-drop arrays of ``job``'s system, from drop 0 over the first output interval
     (cheap; on a fresh worker it also compiles the system's kernels)."""
     sim = job.system()
-    x0 = initial_states(sim, job.seed, job.module, range(1))
-    u = drop_inputs(sim, job.seed, job.module, range(1), job.t[:2])
+    x0 = initial_states(sim, job.seed, job.entry, range(1))
+    u = drop_inputs(sim, job.seed, job.entry, range(1), job.t[:2])
     result, per_traj = _simulate(sim, x0, job.t[:2], u=u)
     return Schema(
         n_state=int(result.x.shape[-1]),
@@ -152,8 +159,8 @@ def run_chunk(job: ChunkJob, chunk: Chunk,
     its per-trajectory arrays (small; whoever collects them writes them)."""
     sim = job.system()
     try:
-        x0 = initial_states(sim, job.seed, job.module, chunk.drops)
-        u = drop_inputs(sim, job.seed, job.module, chunk.drops, job.t)
+        x0 = initial_states(sim, job.seed, job.entry, chunk.drops)
+        u = drop_inputs(sim, job.seed, job.entry, chunk.drops, job.t)
         result, per_traj = _simulate(sim, x0, job.t, progress, u)
     except KoopError as exc:
         raise type(exc)(
@@ -180,12 +187,13 @@ def estimate_bytes(n_traj: int, n_steps: int, n_state: int,
 
 
 def simulate_in_memory(
-    sim: System, seed: int, module: str, n_train: int, n_val: int, t: np.ndarray
+    sim: System, seed: int, entry: str, n_train: int, n_val: int, t: np.ndarray
 ) -> dict[str, dict[str, Any]]:
-    """The reference path: every drop in one batch, in memory. Per split: ``x``, ``t`` and
-    the per-sample and per-trajectory arrays (what a streamed artefact must hold)."""
-    x0 = initial_states(sim, seed, module, range(n_train + n_val))
-    u = drop_inputs(sim, seed, module, range(n_train + n_val), t)
+    """The reference path: every drop of study entry ``entry`` in one batch, in memory.
+    Per split: ``x``, ``t`` and the per-sample and per-trajectory arrays (what a streamed
+    artefact must hold)."""
+    x0 = initial_states(sim, seed, entry, range(n_train + n_val))
+    u = drop_inputs(sim, seed, entry, range(n_train + n_val), t)
     result, per_traj = _simulate(sim, x0, t, u=u)
     out = {}
     for split, rows in (("train", slice(0, n_train)), ("val", slice(n_train, None))):

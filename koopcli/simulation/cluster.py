@@ -4,7 +4,9 @@
 of N single-threaded worker processes on this machine. Each task simulates one chunk and
 writes its rows into the artefact's temporary group itself (``write_region``), so the
 client holds only the small per-trajectory arrays; the group must therefore lie on a path
-every worker sees (a shared filesystem), which is checked before any task runs.
+every worker sees (a shared filesystem), which is checked before any task runs. The job a
+task gets names the study entry, so a worker draws the same per-entry, per-drop streams as
+the in-process path.
 """
 
 from __future__ import annotations

@@ -7,6 +7,11 @@ first two-point contact of a peg drop): per step in physical units and as a norm
 (each state divided by its training standard deviation). Per drop and horizon the RMS over
 steps 1..min(h, eval_end) is the unit of the statistics: intervals over drops, the spread
 over training seeds, and the paired difference of every pair of models on the same drops.
+
+``measured`` (``koopcli.stages.measured``): as an MPC uses a model, every model also predicts
+h steps ahead from states measured at drawn starts inside each drop; per drop the mean over
+its starts is the unit of the same statistics. ``horizon_coverage`` counts the drops each
+from-rest horizon covers in full.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import csv
 import io
 import json
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +41,11 @@ from koopcli.io.store import write_file_atomic
 from koopcli.metrics_schema import TO_END, parse_metrics
 from koopcli.models import MODELS
 from koopcli.observables.rbf import StateScaling
-from koopcli.params import Params, dump
+from koopcli.params import EvaluateConfig, Params, dump
+from koopcli.seeding import rng_for
+from koopcli.stages import measured as ms
 from koopcli.stages.freshness import check_model, check_trajectories, evaluation_fingerprint
-from koopcli.stats import compare_all, seed_spread
+from koopcli.stats import compare_all, model_interval, pair_rng, score_diverged, seed_spread
 
 
 def horizon_keys(horizons: tuple[int, ...]) -> list[str]:
@@ -75,6 +83,31 @@ def _interval(values: np.ndarray, confidence: float) -> dict[str, float | None]:
     )  # type: ignore[return-value]
 
 
+def family_intervals(errors: dict[str, np.ndarray], confidence: float, n_boot: int,
+                     seed: int, family: str) -> dict[str, dict[str, Any]]:
+    """Each model's mean over one family of errors (model -> (n_seeds, n_drops), the same
+    drops), scored as the comparisons score it: a diverged drop counts as a failure at the
+    family's worst finite error (``stats.score_diverged``), and with several seeds the
+    interval is the two-level bootstrap over seeds and drops (``stats.model_interval``);
+    one seed: the t interval over drops. ``n_diverged`` counts the capped drops."""
+    if not errors:
+        return {}
+    capped, n_diverged, _ = score_diverged(errors)
+    out = {}
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for model, err in capped.items():
+            ci = model_interval(err, confidence, n_boot, pair_rng(seed, model, family))
+            spread = seed_spread(err)
+            out[model] = m.json_safe({
+                "mean": ci["mean"], "ci_low": ci["ci_low"], "ci_high": ci["ci_high"],
+                "seed_low": spread.low, "seed_high": spread.high, "seed_std": spread.std,
+                "n_drops": ci["n_drops"], "n_diverged": int(n_diverged[model]),
+                "n_seeds": ci["n_seeds"], "seeds_sampled": ci["seeds_sampled"],
+            })
+    return out  # type: ignore[return-value]
+
+
 def _curves_csv(
     pose_err: np.ndarray, pose_nerr: np.ndarray, full_nerr: np.ndarray, end: np.ndarray,
     pose_names: list[str], confidence: float,
@@ -104,6 +137,66 @@ def _curves_csv(
             row += [ci.mean, ci.low, ci.high]
         writer.writerow([row[0], row[1], *(f"{v:.6g}" for v in row[2:])])
     return buf.getvalue()
+
+
+def horizon_coverage(end: np.ndarray, horizons: tuple[int, ...]) -> dict[str, int]:
+    """Drops each from-rest horizon covers in full: ``eval_end >= h`` for ``h<h>``, and a
+    window of at least one step (``eval_end >= 1``) for ``to_end``."""
+    end = np.asarray(end)
+    return {f"h{h}": int((end >= h).sum()) for h in horizons} | {TO_END: int((end >= 1).sum())}
+
+
+def _measured_batch(params: Params, entry: str, true: np.ndarray, u: np.ndarray | None,
+                    end: np.ndarray, last: np.ndarray) -> ms.MeasuredBatch:
+    """The (drop, start) queries of the measured-state evaluation, drawn from the stream
+    ``(seed, "evaluate", entry, "starts")``. A horizon longer than every task window is
+    scored nowhere (its counts say 0), not an error: the defaults must fit short studies."""
+    config = params.evaluate.measured
+    rng = rng_for(params.seed, "evaluate", entry, "starts")
+    return ms.prepare(true, u, end, last, config.horizons, config.starts_per_drop, rng)
+
+
+def _measured_errors(members: list[Any], batch: ms.MeasuredBatch, std: np.ndarray,
+                     pose_idx: list[int], path: Path, entry: str, model: str
+                     ) -> tuple[dict[str, np.ndarray], float]:
+    """Per-drop measured-state errors of every member by horizon key, and the wall time
+    per (start, step) of the rollouts."""
+    started = time.perf_counter()
+    try:
+        pred = ms.rollouts(members, batch)
+    except ValueError as exc:
+        raise KoopError(f"{path}: {exc}; retrain it on the current trajectories "
+                        f"(`koop train --system {entry} --model {model}`)") from None
+    seconds = (time.perf_counter() - started) / max(batch.n_pairs * batch.n_steps, 1)
+    return ms.score(pred, batch, std, pose_idx), seconds
+
+
+def _measured_summary(batch: ms.MeasuredBatch, errors: dict[str, dict[str, np.ndarray]],
+                      config: EvaluateConfig, seed: int) -> dict[str, Any]:
+    """``summary["measured"]``: per horizon the drops covered and, over them, each model's
+    interval and the paired comparisons (as from rest)."""
+    covered = {ms.horizon_key(h): batch.covered(h) for h in batch.horizons}
+    models = next(iter(errors.values())).keys() if errors else []
+    by_key = {k: family_intervals({model: err[:, covered[k]] for model, err in errors[k].items()},
+                                  config.confidence, config.n_boot, seed, f"measured-{k}")
+              for k in batch.keys}
+    return {
+        "starts_per_drop": config.measured.starts_per_drop,
+        "horizons": batch.keys,
+        "n_pairs": batch.n_pairs,
+        "n_scored": {ms.horizon_key(h): batch.n_scored(h) for h in batch.horizons},
+        "n_drops": {k: int(c.sum()) for k, c in covered.items()},
+        "models": {
+            model: {"pose_nrmse": {k: by_key[k][model] for k in batch.keys}}
+            for model in models
+        },
+        "comparisons": {
+            k: [d.to_dict() for d in compare_all(
+                {model: err[:, covered[k]] for model, err in errors[k].items()},
+                confidence=config.confidence, n_boot=config.n_boot, seed=seed)]
+            for k in batch.keys
+        },
+    }
 
 
 def run(
@@ -151,6 +244,10 @@ def run(
         true, {k: v[:, : n_steps + 1] for k, v in val.per_sample.items()}
     )
     inside = np.arange(n_steps + 1)[None, :] <= end[:, None]
+    # prediction h steps ahead from measured states (koopcli.stages.measured)
+    batch = _measured_batch(params, entry, true, u_val, end, task_end)
+    measured_errors: dict[str, dict[str, np.ndarray]] = {k: {} for k in batch.keys}
+    measured_seconds: dict[str, float] = {}
 
     keys = horizon_keys(config.horizons)
     limits: dict[str, int | None] = {f"h{h}": h for h in config.horizons} | {TO_END: None}
@@ -171,6 +268,10 @@ def run(
             raise KoopError(f"{path}: {exc}; retrain it on the current trajectories "
                             f"(`koop train --system {entry} --model {model}`)") from None
         rollout_seconds[model] = (time.perf_counter() - started) / max(n_steps, 1)
+        merr, measured_seconds[model] = _measured_errors(
+            loaded.members, batch, std, pose_idx, path, entry, model)
+        for key, value in merr.items():
+            measured_errors[key][model] = value
         with np.errstate(over="ignore", invalid="ignore"):
             diff = preds - true[None]
             scaled = diff / std
@@ -193,8 +294,7 @@ def run(
         }
         for key in keys:
             per_drop = per_drop_rms(pose_nerr, end, limits[key])
-            errors[key][model] = per_drop
-            info["pose_nrmse"][key] = _interval(per_drop, config.confidence)
+            errors[key][model] = per_drop  # its interval: family_intervals, below
             info["nrmse"][key] = _interval(per_drop_rms(full_nerr, end, limits[key]),
                                            config.confidence)
         info["pose_rmse"] = {
@@ -207,18 +307,23 @@ def run(
             mk = mask & inside
             value, count = m.masked_rmse(np.nanmean(full_nerr, axis=0), mk)
             info["phases"][phase] = {"nrmse": m.finite_or_none(value), "n_samples": count}
-        info["outcomes"] = sim.outcome_metrics(preds[0], true, {"task_end": task_end}, dt_model)
+        info["outcomes"] = sim.outcome_metrics(preds, true, {"task_end": task_end}, dt_model)
         plots[model] = _curves_csv(pose_err, pose_nerr, full_nerr, end, pose_names,
                                    config.confidence)
         eig = loaded.members[0].spectrum()
         node: dict[str, Any] = {"x_pred": preds[0].astype(np.float32)}
         node.update({f"err_{k}": errors[k][model] for k in keys})
+        node.update({f"merr_{k}": value for k, value in merr.items()})
         if eig is not None:
             node["eig_real"], node["eig_imag"] = eig.real.copy(), eig.imag.copy()
             info.update(m.spectral_summary(eig))
         tree[model] = node
         summary_models[model] = info
 
+    for key in keys:
+        for model, interval in family_intervals(errors[key], config.confidence, config.n_boot,
+                                                params.seed, key).items():
+            summary_models[model]["pose_nrmse"][key] = interval
     comparisons = {
         key: [d.to_dict() for d in compare_all(errors[key], confidence=config.confidence,
                                                n_boot=config.n_boot, seed=params.seed)]
@@ -241,6 +346,8 @@ def run(
         "params_evaluate": dump(config),
         "models": summary_models,
         "comparisons": comparisons,
+        "horizon_coverage": horizon_coverage(end, config.horizons),
+        "measured": _measured_summary(batch, measured_errors, config, params.seed),
     })
     inputs = {"trajectories": data.fingerprint,
               **{k: v["model_fingerprint"] for k, v in summary_models.items()}}
@@ -254,11 +361,13 @@ def run(
         "fingerprint": evaluation_fingerprint(params, entry, inputs),
     }
     parse_metrics(summary, str(metrics_out))  # the schema the report reads, before any write
-    write_eval(out, {**tree, "t": val.t[: n_steps + 1], "eval_end": end}, attrs)
+    write_eval(out, {**tree, "t": val.t[: n_steps + 1], "eval_end": end,
+                     "measured_starts": batch.starts}, attrs)
     write_file_atomic(metrics_out, json.dumps(summary, indent=2, allow_nan=False) + "\n")
     for model, text in plots.items():
         write_file_atomic(plots_path(data_dir, entry, model), text)
     if timing is not None:
         write_timing(timing, {"stage": f"evaluate@{entry}",
-                              "rollout_seconds_per_step": rollout_seconds})
+                              "rollout_seconds_per_step": rollout_seconds,
+                              "measured_seconds_per_start_step": measured_seconds})
     return summary  # type: ignore[return-value]

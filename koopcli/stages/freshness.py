@@ -15,9 +15,14 @@ from koopcli.params import Params, dump, fingerprint
 
 
 def simulation_fingerprint(params: Params, entry: str) -> str:
-    """What a trajectory set of ``entry`` made with ``params`` records as its fingerprint."""
+    """What a trajectory set of ``entry`` made with ``params`` records as its fingerprint.
+
+    The per-drop streams are keyed by the entry (issue 21), so the entry is part of it: a
+    set simulated under another entry's name, or with the module-keyed streams of before,
+    is stale."""
     module = params.module(entry)
-    return fingerprint("simulate", module, params.seed, dump(params.simulation(entry)))
+    return fingerprint("simulate", module, params.seed, dump(params.simulation(entry)),
+                       {"streams": entry})
 
 
 def check_trajectories(params: Params, entry: str, data: Any) -> None:

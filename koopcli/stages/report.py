@@ -16,14 +16,23 @@ from koopcli import __version__
 from koopcli.errors import ArtefactError, KoopError
 from koopcli.io import artefacts as a
 from koopcli.io.store import write_file_atomic
-from koopcli.metrics_schema import TO_END, Comparison, Interval, Metrics, load_metrics
+from koopcli.metrics_schema import TO_END, Interval, Metrics, load_metrics
 from koopcli.models import MODELS
 from koopcli.params import Params, dump, fingerprint
-from koopcli.report import SYSTEM_SECTIONS, ModelResults, SystemContext
+from koopcli.report import (
+    DEFAULT_WINDOW,
+    SYSTEM_SECTIONS,
+    SYSTEM_WINDOWS,
+    ModelResults,
+    SystemContext,
+)
 from koopcli.report import figures as figs
 from koopcli.report.control import control_section
 from koopcli.report.document import Document
-from koopcli.report.summary import claim_sentence, pair_sentence
+from koopcli.report.fits import learning_section, multistep_section
+from koopcli.report.measured import interval_cell, measured_section
+from koopcli.report.overview import Evidence, overview
+from koopcli.report.pairwise import pairwise_section, rule_paragraph
 from koopcli.report.sweep import sweep_section
 
 
@@ -55,17 +64,34 @@ def _fmt(value: float | None, digits: int = 3) -> str:
 
 
 def _cell(s: Interval) -> str:
-    """``mean [ci]`` plus the seed range when there are several seeds."""
-    text = f"{_fmt(s.mean)} [{_fmt(s.ci_low)}, {_fmt(s.ci_high)}]"
-    if s.seed_low is not None and s.seed_high is not None and s.seed_high != s.seed_low:
-        text += f" seeds {_fmt(s.seed_low)}-{_fmt(s.seed_high)}"
-    return text
+    """``mean [ci]``, the seed range when there are several seeds, and the drops on which
+    the model diverged (scored as failures) when there are any."""
+    return interval_cell(s)
 
 
-def _label(key: str) -> str:
-    return "up to each drop's end of task (first two-point contact)" if key == TO_END else (
+def window(ctx: SystemContext) -> str:
+    """Where this entry's scored window ends, in words (from its system's report module and
+    the entry's params)."""
+    words = SYSTEM_WINDOWS.get(ctx.module)
+    return DEFAULT_WINDOW if words is None else words(ctx.data.attrs["params"])
+
+
+def _label(key: str, end: str = DEFAULT_WINDOW) -> str:
+    return f"up to each drop's end of task ({end})" if key == TO_END else (
         f"h = {key[1:]} steps"
     )
+
+
+def short_label(key: str) -> str:
+    """A from-rest horizon in a few words (the window is said once, in the headline)."""
+    return "to the end of the task" if key == TO_END else f"h = {key[1:]} steps"
+
+
+def _covered(s: Metrics, key: str, end: str) -> str:
+    """A from-rest horizon's column label with the drops it covers in full."""
+    short = "to end" if key == TO_END else key
+    return f"{short} ({s.horizon_coverage[key]} of {s.n_val} drops)" + (
+        f", up to {end}" if key == TO_END else "")
 
 
 def _load(params: Params, data_dir: Path, entry: str) -> SystemContext | str:
@@ -128,74 +154,56 @@ def _stale_params(params: Params, entry: str, summary: Metrics, attrs: dict) -> 
     return ""
 
 
-def _headline(doc: Document, ctx: SystemContext) -> None:
+def _headline(doc: Document, ctx: SystemContext) -> str:
     s = ctx.summary
     assert s is not None
     keys = s.horizons
     pose = s.pose_states
     units = ctx.results[0].metrics.pose_units
+    end = window(ctx)
     doc.paragraph(
-        f"Pose ({', '.join(pose)}) normalised RMS error over prediction steps 1..h, each state "
-        f"divided by its training standard deviation, stopping at each drop's end of task "
-        f"(steps {s.eval_end_steps.min}-{s.eval_end_steps.max}, median "
-        f"{s.eval_end_steps.median:g}, model step {s.dt_model * 1e3:g} ms); mean "
-        f"over {s.n_val} validation drops with its {s.confidence:.0%} Student-t interval "
-        "over drops and, for models trained with several seeds, the range of the per-seed "
-        "means."
+        f"Pose ({', '.join(pose)}) normalised RMS error over prediction steps 1..h from each "
+        f"drop's first state, each state divided by its training standard deviation, stopping "
+        f"at each drop's end of task, {end} (steps {s.eval_end_steps.min}-"
+        f"{s.eval_end_steps.max}, median {s.eval_end_steps.median:g}, model step "
+        f"{s.dt_model * 1e3:g} ms); mean over {s.n_val} validation drops with its "
+        f"{s.confidence:.0%} Student-t interval over drops and, for models trained with "
+        "several seeds, the range of the per-seed means. Beside each horizon: the drops it "
+        "covers in full (a drop whose window is shorter is scored up to its end). A model "
+        "that diverged on some drops says so beside its mean (those drops are scored in the "
+        "comparisons as failures)."
     )
     rows = []
     for r in ctx.results:
         m = r.metrics
         rows.append([r.name, m.role, m.n_lift or "-", m.n_members,
                      *(_cell(m.pose_nrmse[k]) for k in keys)])
-    doc.table(["model", "role", "lifted dim", "seeds", *(_label(k) for k in keys)], rows)
+    anchor = doc.heading("From rest: error by horizon", 4)
+    doc.table(["model", "role", "lifted dim", "seeds", *(_covered(s, k, end) for k in keys)],
+              rows)
     doc.paragraph(
         "Pose RMS error in physical units up to each drop's end of task, and the full-state "
         "normalised RMSE (velocities included) as a secondary figure."
     )
     doc.table(
-        ["model", *(f"{p} ({units[p]})" for p in pose), f"full state, {_label(TO_END)}"],
+        ["model", *(f"{p} ({units[p]})" for p in pose), "full state, to the end of the task"],
         [[r.name, *(_cell(r.metrics.pose_rmse[p]) for p in pose),
           _cell(r.metrics.nrmse[TO_END])] for r in ctx.results],
     )
+    return anchor
 
 
-def _comparisons(doc: Document, ctx: SystemContext) -> None:
-    assert ctx.summary is not None
-    comps = ctx.summary.comparisons
-    horizons = ctx.summary.horizons
-    names = [r.name for r in ctx.results]
-    koopman = [n for n in names if MODELS[n].role == "koopman"]
+def _comparisons(doc: Document, ctx: SystemContext) -> str:
+    """The from-rest paired differences: the rule, the matrix, the primary prose."""
+    s = ctx.summary
+    assert s is not None
     doc.heading("Paired differences (same drops)", 3)
-    doc.paragraph(
-        "Each row: the mean over drops of (error of a - error of b), per-drop errors averaged "
-        "over seeds first, with its paired Student-t and bootstrap intervals. A pair is "
-        "separated only if both intervals exclude 0 and every seed pair agrees on the sign."
+    doc.paragraph(rule_paragraph(s.confidence))
+    return pairwise_section(
+        doc, "Paired differences from rest", s.comparisons,
+        {r.name: r.metrics.pose_nrmse for r in ctx.results}, short_label,
+        f"{ctx.entry}: from rest", TO_END,
     )
-    rows = []
-    for rec in comps[TO_END]:
-        rows.append([rec.model_a, rec.model_b, _fmt(rec.mean),
-                     f"[{_fmt(rec.t_low)}, {_fmt(rec.t_high)}]",
-                     f"[{_fmt(rec.boot_low)}, {_fmt(rec.boot_high)}]",
-                     _verdict(rec)])
-    doc.table(["a", "b", f"mean a - b, {_label(TO_END)}", "t interval", "bootstrap",
-               "verdict"], rows)
-    if all(n in names for n in ("combined", "dkn", "rbf")):
-        for key in horizons:
-            doc.paragraph(claim_sentence(comps[key], _label(key)))
-    yard = [n for n in names if MODELS[n].role == "yardstick"]
-    doc.paragraph("The Koopman models against the yardsticks, horizon by horizon:")
-    for key in horizons:
-        text = pair_sentence(comps[key], koopman, yard, _label(key))
-        if text:
-            doc.paragraph(text)
-
-
-def _verdict(rec: Comparison) -> str:
-    if not rec.separated:
-        return "not separated"
-    sign = "<" if (rec.mean or 0.0) < 0 else ">"
-    return f"{rec.model_a} {sign} {rec.model_b}"
 
 
 def _phases(doc: Document, ctx: SystemContext) -> None:
@@ -241,14 +249,19 @@ def _inputs_paragraph(doc: Document, ctx: SystemContext) -> None:
     )
 
 
-def _entry_section(doc: Document, ctx: SystemContext) -> None:
+def _entry_section(doc: Document, ctx: SystemContext, data_dir: Path) -> Evidence:
+    evidence = Evidence(ctx)
     section = SYSTEM_SECTIONS.get(ctx.module)
     if section is not None:
+        index = len(doc.blocks)
         section(doc, ctx)
+        for anchor in doc.anchors_since(index):
+            if anchor.startswith("outcomes"):
+                evidence.anchors["outcomes"] = anchor
     if not ctx.results:
         doc.paragraph("No evaluated models for this entry yet.")
-        return
-    doc.heading("Prediction error (Fig. 7)", 3)
+        return evidence
+    evidence.anchors["rest"] = doc.heading("Prediction error from rest (Fig. 7)", 3)
     s = ctx.summary
     assert s is not None
     if s.inputs:
@@ -260,11 +273,19 @@ def _entry_section(doc: Document, ctx: SystemContext) -> None:
         figs.pose_error_curves({r.name: r.curves for r in ctx.results}, panels, s.dt_model,
                                s.confidence, ctx.entry),
         f"{ctx.entry}: pose error per prediction step in physical units and its normalised "
-        "RMS, mean over the drops still before their end of task (first two-point contact), "
+        f"RMS, mean over the drops still before their end of task ({window(ctx)}), "
         "with the confidence band; yardsticks dashed (Fig. 7).",
     )
-    _headline(doc, ctx)
-    _comparisons(doc, ctx)
+    evidence.anchors["rest_table"] = _headline(doc, ctx)
+    evidence.anchors["rest_pairs"] = _comparisons(doc, ctx)
+    evidence.anchors.update(
+        {f"measured_{k}": v for k, v in measured_section(doc, s, ctx.entry, window(ctx)).items()})
+    ms_anchor = multistep_section(doc, s)
+    if ms_anchor:
+        evidence.anchors["multistep"] = ms_anchor
+    learning = learning_section(doc, ctx, data_dir)
+    if learning:
+        evidence.anchors["learning"] = learning
     _phases(doc, ctx)
     spectra = {r.name: r.eigenvalues for r in ctx.results
                if r.eigenvalues is not None and MODELS[r.name].role == "koopman"}
@@ -272,11 +293,7 @@ def _entry_section(doc: Document, ctx: SystemContext) -> None:
         doc.heading("Spectra", 3)
         doc.figure(figs.eigenvalues(spectra, ctx.entry),
                    f"{ctx.entry}: eigenvalues of each model's K (first seed) and the unit circle.")
-    histories = {r.name: r.history for r in ctx.results if r.history.get("epoch") is not None
-                 and r.history["epoch"].size}
-    if histories:
-        doc.figure(figs.training_history(histories, f"{ctx.entry}: training"),
-                   f"{ctx.entry}: per-epoch multi-step training and validation loss.")
+    return evidence
 
 
 def _sweeps(doc: Document, data_dir: Path) -> None:
@@ -301,16 +318,23 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
         + "; ".join(f"{n} ({MODELS[n].role}: {MODELS[n].description})"
                     for n in params.all_models) + "."
     )
+    top = len(doc.blocks)
+    evidence: list[Evidence] = []
+    controls: dict[str, str] = {}
     for entry in params.systems:
         doc.heading(f"Study entry: {entry} (system {params.module(entry)})")
         loaded = _load(params, data_dir, entry)
         if isinstance(loaded, str):
             doc.paragraph(loaded)
         else:
-            _entry_section(doc, loaded)
+            evidence.append(_entry_section(doc, loaded, data_dir))
         if entry in params.top.control:
+            index = len(doc.blocks)
             control_section(doc, params, data_dir, entry)
+            for anchor in doc.anchors_since(index)[:1]:
+                controls[entry] = anchor
     _sweeps(doc, data_dir)
+    doc.insert(top, overview(evidence, controls, data_dir, doc.anchors))
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_file_atomic(html_path, doc.to_html())
     write_file_atomic(md_path, doc.to_markdown())

@@ -1,8 +1,9 @@
 """Stage ``simulate``: draw initial states, integrate, mark the task windows, split
 train/val by trajectory, streaming chunks of drops into the artefact as they finish.
 
-Drop ``i`` (train then val) has its own random stream, and chunks line up with the zarr
-chunks, so the artefact is byte-identical whether the chunks run in this process
+Drop ``i`` (train then val) of entry ``e`` has its own random stream, keyed by ``e`` and
+``i`` (not by the system module: ``peg_u`` and ``peg`` share no drop), and chunks line up
+with the zarr chunks, so the artefact is byte-identical whether the chunks run in this process
 (``scheduler=None, workers=0``), on a ``LocalCluster`` (``workers=N``) or on an existing
 Dask cluster (``scheduler=ADDRESS``); see ``docs/scale.md``.
 """
@@ -110,7 +111,7 @@ def run(
     check_disk(out, estimate_bytes(n_traj, n_steps, n_state + n_input))
     rows = chunk_rows(n_steps, n_state, drops_per_chunk or DROPS_PER_CHUNK)
     chunks = plan(n_train, n_val, rows)
-    job = ChunkJob(module, config, params.seed, t)
+    job = ChunkJob(entry=entry, module=module, config=config, seed=params.seed, t=t)
     started = time.perf_counter()
     with _runner(scheduler, workers) as runner:
         schema = runner.probe(job)
@@ -131,7 +132,8 @@ def run(
                     writer.create(f"{split}/{name}", (n, n_steps), dtype, finite=False,
                                   chunk_rows=rows)
             # absolute: remote workers resolve a relative path in their own folder
-            job = ChunkJob(module, config, params.seed, t, str(writer.tmp.absolute()))
+            job = ChunkJob(entry=entry, module=module, config=config, seed=params.seed, t=t,
+                           group=str(writer.tmp.absolute()))
             with progress_bar(f"simulate {entry}", total=n_traj) as advance:
                 for chunk, arrays in runner.run(job, chunks, advance):
                     for name, values in arrays.items():

@@ -19,6 +19,7 @@ import numpy as np
 from koopcli.errors import KoopError
 from koopcli.io.artefacts import (
     build_system,
+    read_model,
     read_rbf,
     read_trajectories,
     write_model,
@@ -29,7 +30,7 @@ from koopcli.models import FitContext, TrainingSet, get_model
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import progress_bar, say
 from koopcli.seeding import int_seed_for
-from koopcli.stages.freshness import check_rbf, check_trajectories
+from koopcli.stages.freshness import check_model, check_rbf, check_trajectories
 
 RUN_FACTS = ("resumed_from_epoch", "device")
 """Fit facts that differ between runs of the same inputs: timing file, not artefact."""
@@ -72,7 +73,10 @@ def run(
     out: Path,
     history_out: Path | None = None,
     timing: Path | None = None,
+    base: Path | None = None,
 ) -> dict[str, Any]:
+    """Fit ``model`` on ``entry``; ``base`` is the artefact of the model it refines
+    (``<base>_ms``), one member refined per base member."""
     spec = get_model(model)
     config = params.model_config_for(entry, model)
     stride = params.stride(entry)
@@ -90,7 +94,16 @@ def run(
         check_rbf(params, entry, model, rbf_set, data.fingerprint)
         rbf_members = list(rbf_set.members)
         inputs["rbf"] = rbf_set.fingerprint
-    replicates = len(rbf_members) if spec.uses_rbf else int(getattr(config, "replicates", 1))
+    base_members: list[Any] = [None]
+    if spec.refines is not None:
+        if base is None:
+            raise KoopError(f"--base: {model!r} refines {spec.refines!r}; give its model path")
+        loaded = read_model(base, entry, spec.refines)
+        check_model(params, entry, spec.refines, loaded, data)
+        base_members = list(loaded.members)
+        inputs["base"] = loaded.attrs["fingerprint"]
+    replicates = (len(rbf_members) if spec.uses_rbf else len(base_members)
+                  if spec.refines is not None else int(getattr(config, "replicates", 1)))
     try:
         split = data.train.strided(stride)
     except ValueError as exc:
@@ -108,7 +121,7 @@ def run(
     if train.n_pairs() == 0:
         raise KoopError(f"train.{entry}.stride={stride} leaves no consecutive pairs inside the "
                         f"task windows; lower it")
-    device = resolve_device(config.device) if spec.deep else "cpu"
+    device = resolve_device(config.device) if hasattr(config, "device") else "cpu"
     fp = fingerprint("train", entry, model, params.seed, stride, dump(config), inputs)
     estimator = spec.estimator(config)
     with_inputs = f", {train.n_input} input(s)" if train.n_input else ""
@@ -127,6 +140,8 @@ def run(
                 device=device,
                 fingerprint=f"{fp}-{r}",
                 params_path=f"train.{entry}.{model}",
+                dt=float(data.attrs["dt"]) * stride,
+                base=base_members[r] if spec.refines is not None else None,
             )
             try:
                 result = estimator.fit(train, context)

@@ -184,5 +184,11 @@ class System(ABC):
         per_trajectory: dict[str, np.ndarray],
         dt: float,
     ) -> dict[str, Any]:
-        """System-specific task metrics of predicted vs true trajectories (JSON-plain)."""
+        """System-specific task metrics of predicted vs true trajectories (JSON-plain).
+
+        ``x_pred`` (n_members, n_traj, n_steps, n_state): every member's predictions
+        (one per training seed); ``x_true`` (n_traj, n_steps, n_state);
+        ``per_trajectory`` holds ``task_end`` (n_traj,); ``dt`` is the sample interval,
+        s. Default: ``{}``, a system without task outcomes.
+        """
         return {}

@@ -446,8 +446,12 @@ class Peg(System):
         per_trajectory: dict[str, np.ndarray],
         dt: float,
     ) -> dict[str, Any]:
-        """Inserted / wedged / not inserted read off predicted and true states, the depth
-        at the first two-point contact, the confusion table and the base rate."""
+        """Inserted / wedged / not inserted read off every member's predicted states and
+        the true ones, with the same band rule, and the insertion depths (``peg_task``).
+
+        ``x_pred`` has shape (n_members, n_traj, n_steps, 6), one set per member (a single
+        (n_traj, n_steps, 6) set is one member); ``x_true`` (n_traj, n_steps, 6); ``dt``
+        is their sample interval, s. Returns :func:`peg_task.outcome_metrics`' dict."""
         settle = self.settle_samples(dt) or 0
         end = per_trajectory.get("task_end")
         if end is None:
