@@ -119,3 +119,34 @@ def test_one_step_gram_is_the_edmd_gram(training, base) -> None:
     assert n == n2
     np.testing.assert_allclose(G, G2, rtol=1e-12, atol=1e-9)
     np.testing.assert_allclose(A, A2, rtol=1e-12, atol=1e-9)
+
+
+def test_the_cli_trains_a_refined_model_from_its_base_and_evaluate_refuses_a_stale_one(
+    tmp_path,
+) -> None:
+    from tests.conftest import koop, tiny_params_dict, write_params
+
+    raw = tiny_params_dict()
+    raw |= {"models": ["freeze"], "rbf_models": ["rbf"], "multistep": ["rbf"]}
+    raw["cluster_rbf"]["block"].pop("rbf_uniform")
+    raw["train"]["block"] = {"stride": 1, "freeze": {}, "rbf": {"ridge": 1e-8},
+                             "rbf_ms": {"max_iters": 2, "n_drops": 8}}
+    params = write_params(tmp_path / "params.yaml", raw)
+    data = tmp_path / "data"
+    common = ["--system", "block", "--params", params, "--data-dir", data]
+    for step in (["simulate"], ["cluster-rbf", "--model", "rbf"]):
+        assert koop(step[0], *common, *step[1:]).exit_code == 0
+    early = koop("train", *common, "--model", "rbf_ms")
+    assert early.exit_code == 2 and "rbf.zarr: not found" in early.output
+    assert "Traceback" not in early.output
+    assert not (data / "block" / "models" / "rbf_ms.zarr").exists()
+    for model in ("freeze", "rbf", "rbf_ms"):
+        result = koop("train", *common, "--model", model)
+        assert result.exit_code == 0, result.output
+    assert koop("evaluate", *common).exit_code == 0
+    # rbf refitted with other params (and rbf_ms not): the refined model is stale
+    raw["train"]["block"]["rbf"] = {"ridge": 1e-6}
+    write_params(params, raw)
+    assert koop("train", *common, "--model", "rbf").exit_code == 0
+    stale = koop("evaluate", *common)
+    assert stale.exit_code == 2 and "rbf_ms.zarr: stale" in stale.output

@@ -83,6 +83,20 @@ def _interval(values: np.ndarray, confidence: float) -> dict[str, float | None]:
     )  # type: ignore[return-value]
 
 
+def check_refined(entry: str, model: str, loaded: Any, evaluated: dict[str, Any]) -> None:
+    """A refined model (``<base>_ms``) was refined from the base model evaluated beside it
+    (``evaluated``: model -> summary, holding ``model_fingerprint``; bases come first in
+    the study's order)."""
+    base = MODELS[model].refines
+    if base is None or base not in evaluated:
+        return
+    if loaded.attrs["inputs"].get("base") != evaluated[base]["model_fingerprint"]:
+        raise KoopError(
+            f"{loaded.path}: stale, it was refined from another {base!r} model than the one "
+            f"evaluated beside it; rerun `koop train --system {entry} --model {model}`"
+        )
+
+
 def family_intervals(errors: dict[str, np.ndarray], confidence: float, n_boot: int,
                      seed: int, family: str) -> dict[str, dict[str, Any]]:
     """Each model's mean over one family of errors (model -> (n_seeds, n_drops), the same
@@ -260,6 +274,7 @@ def run(
         path = model_path(data_dir, entry, model)
         loaded = read_model(path, entry, model)
         check_model(params, entry, model, loaded, data)
+        check_refined(entry, model, loaded, summary_models)
         started = time.perf_counter()
         try:
             preds = np.stack([mem.rollout(true[:, 0], n_steps, u_val)
