@@ -176,25 +176,6 @@ def samples_and_centres(
     return fig
 
 
-def training_history(histories: Mapping[str, Mapping[str, np.ndarray]], title: str) -> Figure:
-    """Per-epoch training and validation loss of the deep models."""
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    for model, h in histories.items():
-        epoch = h.get("epoch", np.arange(len(next(iter(h.values())))))
-        if "train_loss" in h:
-            ax.plot(epoch, h["train_loss"], color=colour(model), label=f"{model} train")
-        if "val_loss" in h:
-            ax.plot(epoch, h["val_loss"], color=colour(model), ls="--", label=f"{model} val")
-    ax.set_yscale("log")
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("multi-step loss, eq. (4)")
-    ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
 def phase_bars(phases: Mapping[str, Mapping[str, float | None]], title: str) -> Figure:
     """Grouped bars: error per phase (x) per model (colour). ``phases[model][phase]``."""
     models = list(phases)
