@@ -121,6 +121,32 @@ stages:
       - data/${item.system}/plots/${item.base}_ms_train.csv:
           cache: false
 
+  train-bl:                  # <base>_bl: the base's lift with a bilinear input term
+    matrix:
+      system: ${bilinear.entries}
+      base: ${bilinear.bases}
+    cmd: koop train --system ${item.system} --model ${item.base}_bl
+    deps:
+      - data/${item.system}/trajectories.zarr
+      - data/${item.system}/models/${item.base}.zarr
+      - koopcli/models
+      - koopcli/observables
+      - koopcli/stages/train.py
+      - koopcli/stages/freshness.py
+      - koopcli/io
+      - koopcli/params.py
+      - koopcli/seeding.py
+    params:
+      - seed
+      - train.${item.system}.stride
+      - train.${item.system}.${item.base}
+      - train.${item.system}.${item.base}_bl
+    outs:
+      - data/${item.system}/models/${item.base}_bl.zarr
+    plots:
+      - data/${item.system}/plots/${item.base}_bl_train.csv:
+          cache: false
+
   evaluate:
     foreach: ${systems}
     do:
@@ -147,6 +173,7 @@ stages:
         - models
         - rbf_models
         - multistep
+        - bilinear
         - evaluate
         - train.${key}
       outs:
@@ -158,37 +185,39 @@ stages:
         - data/${key}/curves:
             cache: false
 
-  control:                   # Koopman MPC on the block (the peg takes forces but has no control task)
-    cmd: koop control --system block_u
-    deps:
-      - data/block_u/trajectories.zarr
-      - data/block_u/models      # the Koopman models control.block_u.models plans with
-      - koopcli/control
-      - koopcli/models
-      - koopcli/observables
-      - koopcli/systems/base.py
-      - koopcli/systems/excitation.py
-      - koopcli/systems/block
-      - koopcli/stages/control.py
-      - koopcli/stages/freshness.py
-      - koopcli/metrics.py
-      - koopcli/io
-      - koopcli/params.py
-      - koopcli/seeding.py
-    params:
-      - seed
-      - systems.block_u
-      - models
-      - rbf_models
-      - multistep
-      - simulate.block_u
-      - train.block_u
-      - control.block_u
-    outs:
-      - data/block_u/control
-    metrics:
-      - data/block_u/control_metrics.json:
-          cache: false
+  control:                   # Koopman MPC through contact: the block's tracking, the peg's insertion
+    foreach: ${control}      # one per control entry (its task picks the block's or the peg's)
+    do:
+      cmd: koop control --system ${key}
+      deps:
+        - data/${key}/trajectories.zarr
+        - data/${key}/models     # the Koopman models control.<entry>.models plans with
+        - koopcli/control
+        - koopcli/models
+        - koopcli/observables
+        - koopcli/systems        # the entry's system (block or peg) and its task
+        - koopcli/stages/control.py
+        - koopcli/stages/control_peg.py
+        - koopcli/stages/freshness.py
+        - koopcli/metrics.py
+        - koopcli/io
+        - koopcli/params.py
+        - koopcli/seeding.py
+      params:
+        - seed
+        - systems.${key}
+        - models
+        - rbf_models
+        - multistep
+        - bilinear
+        - simulate.${key}
+        - train.${key}
+        - control.${key}
+      outs:
+        - data/${key}/control
+      metrics:
+        - data/${key}/control_metrics.json:
+            cache: false
 
   report:
     cmd: koop report
@@ -210,6 +239,7 @@ stages:
       - models
       - rbf_models
       - multistep
+      - bilinear
       - evaluate
       - train                # each entry's stride (staleness of its evaluation)
       - control

@@ -11,6 +11,9 @@ systems:                     # study entry -> system module (koopcli/systems)
 models: [freeze, cv, dmd, knn, knn_state, poly, dkn]          # models that lift without an RBF set
 rbf_models: [rbf, rbf_large, rbf_uniform, combined]   # each lifts with its own RBF set
 multistep: [rbf, poly]       # each adds <model>_ms: its one-step fit refined on rollouts
+bilinear:                    # inputs through the lift: <base>_bl, z+ = K z + B u + sum u_i N_i z
+  entries: [block_u, peg_u]  # the entries with recorded inputs
+  bases: [dmd, rbf, poly, dkn, combined]   # each keeps its base's lift (deep: the learned one)
 
 # simulate.<entry>: the entry's physics, initial box and task window. A variant merges its
 # base (`<<: *peg`) and states only what differs; `koop params simulate.peg_u` prints every
@@ -130,6 +133,11 @@ train:                       # only what the study sets; `koop params train.<ent
     freeze: {}               # no B: the state held whatever the force
     cv: {}                   # constant velocity: positions advance at the held velocity
     knn_state: {}            # k = 5 nearest training samples, followed and shifted
+    dmd_bl: {}               # refit auto: [K B N] jointly, or N on the base's residual,
+    rbf_bl: {}               # each with its input term scaled 1..0, the best on training
+    poly_bl: {}              # rollouts kept
+    dkn_bl: {}
+    combined_bl: {}
     rbf_ms: {}               # rbf's K (and B) refined on multi-step rollouts
     poly_ms: {}
     dmd: {}
@@ -170,6 +178,11 @@ train:                       # only what the study sets; `koop params train.<ent
     freeze: {}
     cv: {}                   # constant velocity: positions advance at the held velocity
     knn_state: {}            # k = 5 nearest training samples, followed and shifted
+    dmd_bl: {}               # refit auto: [K B N] jointly, or N on the base's residual,
+    rbf_bl: {}               # each with its input term scaled 1..0, the best on training
+    poly_bl: {}              # rollouts kept
+    dkn_bl: {}
+    combined_bl: {}
     rbf_ms: {}
     poly_ms: {}
     dmd: {}
@@ -182,7 +195,15 @@ train:                       # only what the study sets; `koop params train.<ent
     combined: {windows_per_epoch: 4096, max_epochs: 6}
 control:                     # Koopman MPC through contact, closed loop on the true block
   block_u:                   # `koop params control.block_u` lists every setting
-    models: [rbf, rbf_large, combined]  # one Koopman MPC per model trained on block_u's inputs
+    # one Koopman MPC per model trained on block_u's inputs; poly_bl is planned by the
+    # bilinear SQP (rbf_bl: 7 ms a step, 50 s of the stage, left out for the 30-min budget)
+    models: [rbf, rbf_large, combined, poly, poly_bl]
+  peg_u:                     # Koopman MPC guides the peg into the hole; `koop params control.peg_u`
+    task: peg                # 50 tasks of 0.15 s, MPPI reference on all of them: ~1 min on 2 cores
+    # <base>_bl: bilinear, planned by a linearised QP about the last plan (1.4 ms a step at
+    # n_lift 84, 5.6 ms at 257: rbf_bl, 45/50 when tried, is left out for the 30-min budget)
+    models: [rbf, rbf_large, rbf_uniform, poly, combined, dkn, rbf_ms, poly_ms, dmd, dmd_bl,
+             poly_bl]
 
 evaluate:
   confidence: 0.95           # Student-t and bootstrap intervals over validation drops

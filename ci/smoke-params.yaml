@@ -6,6 +6,7 @@ systems: {block_u: block, peg: peg}   # block_u: the block's code paths plus inp
 models: [freeze, cv, dmd, knn, knn_state, poly, dkn]
 rbf_models: [rbf, combined]
 multistep: [rbf, poly]
+bilinear: {entries: [block_u], bases: [dmd, rbf, combined]}
 simulate:
   block_u: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01, excitation: {u_max: [9.81]}}
   peg: {n_train: 10, n_val: 4, duration: 0.2, dt: 1.0e-4}
@@ -25,6 +26,9 @@ train:
     knn_state: {k: 2}
     rbf_ms: {max_iters: 2, n_drops: 8}
     poly_ms: {max_iters: 2, n_drops: 8}
+    dmd_bl: {}
+    rbf_bl: {}
+    combined_bl: {}
     dmd: {}
     knn: {k: 2}
     poly: {degree: 3}

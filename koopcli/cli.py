@@ -113,9 +113,10 @@ def _load(params: Path, entry: str | None = None, model: str | None = None) -> A
     if entry is not None and entry not in p.systems:
         raise ParamsError(f"--system: {entry!r} is not a study entry; choose one of "
                           f"{sorted(p.systems)}")
-    if model is not None and model not in p.all_models:
+    known = p.all_models if entry is None else p.models_of(entry)  # entry: its own too
+    if model is not None and model not in known:
         raise ParamsError(f"--model: {model!r} is not in the study; choose one of "
-                          f"{list(p.all_models)}")
+                          f"{list(known)}")
     return p
 
 
@@ -263,6 +264,41 @@ app.command("eval", help="Alias of evaluate.", hidden=False)(evaluate)
 
 @app.command()
 @user_errors
+def export(
+    system: SystemOpt = "block",
+    model: ModelOpt = "rbf",
+    format: Annotated[str, typer.Option("--format", "-f", help="npz or json")] = "npz",
+    member: Annotated[int, typer.Option(min=0, help="which member (training seed)")] = 0,
+    params: ParamsOpt = Path("params.yaml"),
+    data_dir: DataOpt = Path("data"),
+    model_path: PathOpt = None,
+    trajectories: PathOpt = None,
+    out: PathOpt = None,
+) -> None:
+    """A trained Koopman model (K, B, C, N, the lift) in a plain file for code without koop
+    -> data/<entry>/export/<model>.<format> (layout: README, "Your own system")."""
+    from koopcli.io import artefacts as a
+    from koopcli.stages import export as stage
+
+    p = _load(params, system, model)
+    model_path = model_path or a.model_path(data_dir, system, model)
+    trajectories = trajectories or a.trajectories_path(data_dir, system)
+    out = out or stage.export_path(data_dir, system, model, format)
+    if format not in stage.FORMATS:
+        from koopcli.errors import KoopError
+
+        raise KoopError(f"--format: {format!r} is not a format; choose one of "
+                        f"{list(stage.FORMATS)}")
+    stage.check_current(p, system, model, model_path, trajectories)
+    with _writing(out):
+        s = stage.run(model_path, out, format, member, trajectories)
+    inputs = f", {s['n_input']} input(s)" if s["n_input"] else ""
+    print(f"wrote {out}: {s['kind']} model, {s['n_state']} states lifted to {s['n_lift']} "
+          f"({' + '.join(s['parts'])}){inputs}; member {member} of {s['n_members']}")
+
+
+@app.command()
+@user_errors
 def report(
     params: ParamsOpt = Path("params.yaml"),
     data_dir: DataOpt = Path("data"),
@@ -327,6 +363,11 @@ def control(
     rows = []
     for name, block in s["metrics"]["controllers"].items():
         every = block["subsets"]["all"]
+        if "final_error" not in every:  # the peg's insertion task
+            rows.append(f"{name} inserted {every['success']['n']}/{every['n_tasks']}, "
+                        f"wedged {every['wedged']['n']}, solve median "
+                        f"{s['solve_times'][name]['median_s'] * 1e3:.3g} ms")
+            continue
         rows.append(f"{name} success {every['success']['n']}/{every['n_tasks']}, final error "
                     f"{every['final_error']['mean'] * 1e3:.1f} mm, solve median "
                     f"{s['solve_times'][name]['median_s'] * 1e3:.3g} ms")
@@ -363,13 +404,13 @@ def list_(params: ParamsOpt = Path("params.yaml")) -> None:
     """The registries (systems, dictionaries, models) and the study entries of the params."""
     from koopcli.models import MODELS
     from koopcli.observables import DICTIONARIES
-    from koopcli.systems import SYSTEMS
+    from koopcli.systems import MODULES
 
     def first_line(obj: Any) -> str:
         return (obj.__doc__ or "").strip().splitlines()[0] if obj.__doc__ else ""
 
     print("systems (simulate.<entry> picks one through `systems`):")
-    for name, cls in SYSTEMS.items():
+    for name, cls in MODULES.items():
         print(f"  {name:<12} {first_line(cls)}")
     print("dictionaries (observables a lift is built from):")
     for name, cls in DICTIONARIES.items():
@@ -380,7 +421,8 @@ def list_(params: ParamsOpt = Path("params.yaml")) -> None:
     if params.is_file():
         p = _load(params)
         entries = ", ".join(f"{k} ({v})" for k, v in p.systems.items())
-        print(f"study in {params}: entries {entries}; models {', '.join(p.all_models)}")
+        models = dict.fromkeys(m for e in p.systems for m in p.models_of(e))
+        print(f"study in {params}: entries {entries}; models {', '.join(models)}")
 
 
 def main() -> None:

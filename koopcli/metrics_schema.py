@@ -181,6 +181,22 @@ class EvalEndSteps(_Strict):
     max: int
 
 
+class Relifted(_Strict):
+    """A Koopman model with inputs rolled out re-lifted (``x <- C step(lift(x), u)``, a
+    diagnostic, not a Koopman model): pose nRMSE up to each drop's end, with its t interval,
+    and the paired difference (re-lifted - the model's own rollout) over the same drops."""
+
+    mean: float | None
+    ci_low: float | None
+    ci_high: float | None
+    model_mean: float | None
+    diff_mean: float | None
+    diff_low: float | None
+    diff_high: float | None
+    n_drops: int
+    n_diverged: int
+
+
 class Metrics(_Strict):
     """The whole of ``metrics.json``."""
 
@@ -204,6 +220,8 @@ class Metrics(_Strict):
     """Drops each from-rest horizon covers in full (``eval_end >= h``; ``to_end``: a window
     of at least one step)."""
     measured: Measured
+    relifted: dict[str, Relifted] = {}
+    """Entries with inputs: the re-lifted diagnostic of each Koopman model with a B."""
 
     @model_validator(mode="after")
     def _consistent(self) -> Metrics:

@@ -20,11 +20,16 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from koopcli.control.config import ControlConfig
+from koopcli.control.config import (
+    CONTROL_TASKS,
+    AnyControlConfig,
+    ControlConfig,
+    PegControlConfig,
+)
 from koopcli.errors import ParamsError
-from koopcli.models import MODELS, multistep_name
+from koopcli.models import MODELS, bilinear_name, multistep_name
 from koopcli.observables.rbf import RbfConfig
-from koopcli.systems import SYSTEMS
+from koopcli.systems import MODULES, SYSTEMS
 
 STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -73,6 +78,16 @@ class ReportConfig(_Strict):
     n_examples: int = Field(3, gt=0, description="validation trajectories drawn per figure")
 
 
+class BilinearStudy(_Strict):
+    """``bilinear``: which entries carry bilinear models and of which bases."""
+
+    entries: tuple[str, ...] = Field(
+        (), description="entries with recorded inputs whose models gain <base>_bl")
+    bases: tuple[str, ...] = Field(
+        (), description="models given a bilinear input term: each adds <base>_bl "
+        "(train.<entry>.<base>_bl), fitted on <base>'s lift from its artefact")
+
+
 class TopLevel(_Strict):
     """The shape of params.yaml; the per-entry blocks are checked by :func:`parse_params`."""
 
@@ -86,14 +101,16 @@ class TopLevel(_Strict):
         (), description="models whose fit is refined on multi-step rollouts: each adds "
         "<model>_ms (train.<entry>.<model>_ms), trained from <model>'s artefact"
     )
+    bilinear: BilinearStudy = Field(default_factory=BilinearStudy)
     simulate: dict[str, dict[str, Any]]
     cluster_rbf: dict[str, dict[str, dict[str, Any]]] = Field(default_factory=dict)
     train: dict[str, dict[str, Any]]
     evaluate: EvaluateConfig = Field(default_factory=EvaluateConfig)
     report: ReportConfig = Field(default_factory=ReportConfig)
-    control: dict[str, ControlConfig] = Field(
+    control: dict[str, AnyControlConfig] = Field(
         default_factory=dict,
-        description="closed-loop control stage per entry whose system takes an input",
+        description="closed-loop control stage per entry whose system takes an input "
+        "(its ``task`` picks the block's tracking or the peg's insertion)",
     )
 
 
@@ -101,6 +118,13 @@ class TopLevel(_Strict):
         """Every model of the study: ``models``, ``rbf_models``, then ``<base>_ms`` for
         each base in ``multistep``."""
         return (*self.models, *self.rbf_models, *(multistep_name(b) for b in self.multistep))
+
+    def entry_models(self, entry: str) -> tuple[str, ...]:
+        """The models of ``entry``: :meth:`study_models`, then ``<base>_bl`` for each base
+        in ``bilinear.bases`` when the entry is in ``bilinear.entries``."""
+        extra = (tuple(bilinear_name(b) for b in self.bilinear.bases)
+                 if entry in self.bilinear.entries else ())
+        return (*self.study_models(), *extra)
 
 
 @dataclass(frozen=True)
@@ -123,7 +147,12 @@ class Params:
 
     @property
     def all_models(self) -> tuple[str, ...]:
+        """The models of every entry (an entry adds its own: :meth:`models_of`)."""
         return self.top.study_models()
+
+    def models_of(self, entry: str) -> tuple[str, ...]:
+        """The models trained and evaluated on ``entry``, in the study's order."""
+        return self.top.entry_models(entry)
 
     @property
     def evaluate(self) -> EvaluateConfig:
@@ -157,7 +186,7 @@ class Params:
     def stride(self, entry: str) -> int:
         return self.strides[_entry(self, entry)]
 
-    def control(self, entry: str) -> ControlConfig:
+    def control(self, entry: str) -> ControlConfig | PegControlConfig:
         if _entry(self, entry) not in self.top.control:
             raise ParamsError(f"control.{entry}: missing; add `control: {{{entry}: {{}}}}` "
                               "to the params file to take the defaults")
@@ -175,6 +204,7 @@ class Params:
             "models": top["models"],
             "rbf_models": top["rbf_models"],
             "multistep": top["multistep"],
+            "bilinear": top["bilinear"],
             "simulate": {e: dump(c) for e, c in self.simulate.items()},
             "cluster_rbf": {e: {m: dump(c) for m, c in sets.items()}
                             for e, sets in self.rbf_sets.items()},
@@ -206,6 +236,8 @@ def _lines(source: str, prefix: str, error: ValidationError) -> list[str]:
         loc = [prefix, *(str(part) for part in item["loc"])] if prefix else [
             str(part) for part in item["loc"]
         ]
+        if loc[:1] == ["control"] and len(loc) > 3 and loc[2] in CONTROL_TASKS.values():
+            del loc[2]  # the tag pydantic's tagged union adds: control.<entry>.<task>.key
         where = ".".join(p for p in loc if p) or "(top level)"
         message = item["msg"].removeprefix("Value error, ")
         lines.append(f"{source}: {where}: {message}{_describe_input(item.get('input'))}")
@@ -220,9 +252,9 @@ def format_validation_error(source: str, error: ValidationError) -> str:
 def _check_lists(top: TopLevel) -> list[str]:
     errors = []
     for entry, module in top.systems.items():
-        if module not in SYSTEMS:
+        if module not in MODULES:
             errors.append(f"systems.{entry}: unknown system {module!r}; choose from "
-                          f"{sorted(SYSTEMS)}")
+                          f"{sorted(MODULES)}")
     seen: set[str] = set()
     for field, wants_rbf in (("models", False), ("rbf_models", True)):
         for name in getattr(top, field):
@@ -244,7 +276,8 @@ def _check_lists(top: TopLevel) -> list[str]:
     for base in top.multistep:
         name = multistep_name(base)
         if name not in MODELS or MODELS[name].refines != base:
-            refinable = sorted(s.refines for s in MODELS.values() if s.refines)
+            refinable = sorted(s.refines for k, s in MODELS.items()
+                               if s.refines and k == multistep_name(s.refines))
             errors.append(f"multistep: {base!r} has no multi-step refinement; choose from "
                           f"{refinable}")
         elif base not in seen:
@@ -253,6 +286,21 @@ def _check_lists(top: TopLevel) -> list[str]:
         elif name in seen:
             errors.append(f"multistep: {base!r} is listed twice")
         seen.add(name)
+    for base in top.bilinear.bases:
+        name = bilinear_name(base)
+        if name not in MODELS or MODELS[name].refines != base:
+            able = sorted(s.refines for k, s in MODELS.items()
+                          if s.refines and k == bilinear_name(s.refines))
+            errors.append(f"bilinear.bases: {base!r} has no bilinear form; choose from {able}")
+        elif base not in seen:
+            errors.append(f"bilinear.bases: {base!r} is not in models or rbf_models (its "
+                          f"fit gives {name!r} its lift)")
+        elif name in seen:
+            errors.append(f"bilinear.bases: {base!r} is listed twice")
+        seen.add(name)
+    for entry in top.bilinear.entries:  # inputs are checked where they are read (train)
+        if entry not in top.systems:
+            errors.append(f"bilinear.entries: {entry!r} is not in systems")
     return errors
 
 
@@ -263,7 +311,8 @@ def _check_inputs(source: str, entry: str, module: str, config: Any, stride: int
     exc = getattr(config, "excitation", None)
     if exc is None or module not in SYSTEMS:
         return []
-    names = SYSTEMS[module].input_names
+    # a scene's inputs are its params' (mujoco: the actuators), else the system's
+    names = getattr(config, "input_names", SYSTEMS[module].input_names)
     if not names:
         return [f"{source}: simulate.{entry}.excitation: system {module!r} takes no input; "
                 "remove it"]
@@ -299,7 +348,7 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
             errors.append(f"{source}: simulate.{entry}: missing (entry {entry!r} is in systems)")
         else:
             try:
-                simulate[entry] = SYSTEMS[module].Config.model_validate(block)
+                simulate[entry] = MODULES[module].Config.model_validate(block)
             except ValidationError as exc:
                 errors += _lines(source, f"simulate.{entry}", exc)
         sets = top.cluster_rbf.get(entry, {})
@@ -328,7 +377,7 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
         strides[entry] = stride
         errors += _check_inputs(source, entry, module, simulate.get(entry), stride)
         train[entry] = {}
-        for model in top.study_models():
+        for model in top.entry_models(entry):
             if model not in section:
                 errors.append(f"{source}: train.{entry}.{model}: missing (model {model!r} is in "
                               f"the study; an empty block {{}} takes the defaults)")
@@ -340,15 +389,18 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
             except ValidationError as exc:
                 errors += _lines(source, f"train.{entry}.{model}", exc)
         for key in section:
-            errors.append(f"{source}: train.{entry}.{key}: not a model of the study "
-                          f"({', '.join(top.study_models())}) nor 'stride'")
+            errors.append(f"{source}: train.{entry}.{key}: not a model of the study for this "
+                          f"entry ({', '.join(top.entry_models(entry))}) nor 'stride'")
     for entry in top.control:
         module = top.systems.get(entry)
         if module is None:
             errors.append(f"{source}: control.{entry}: {entry!r} is not in systems")
-        elif module != "block":
-            errors.append(f"{source}: control.{entry}: system {module!r} has no control task; "
-                          "control runs on the block")
+        elif CONTROL_TASKS.get(module) != top.control[entry].task:
+            errors.append(f"{source}: control.{entry}: task {top.control[entry].task!r} does "
+                          f"not run on system {module!r}; set control.{entry}.task to "
+                          f"{CONTROL_TASKS.get(module)!r}" if module in CONTROL_TASKS else
+                          f"{source}: control.{entry}: system {module!r} has no control task "
+                          f"(tasks: {', '.join(sorted(CONTROL_TASKS.values()))})")
         elif getattr(simulate.get(entry), "excitation", None) is None and entry in simulate:
             errors.append(f"{source}: control.{entry}: simulate.{entry} records no inputs; "
                           f"add simulate.{entry}.excitation so its models learn a B")

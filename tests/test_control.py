@@ -262,3 +262,69 @@ def test_koopman_mpc_closed_loop_smoke_on_the_block() -> None:
     assert np.isfinite(m.solve_median_s)
     s = summarise([run], u_max)
     assert s["n_runs"] == 1 and s["violations"] == 0
+
+
+# --- the bilinear model's SQP MPC ------------------------------------------------------------
+
+
+class _Bilinear:
+    """A BilinearKoopman-like model on the state lifted with a constant: ``K``, ``B``, ``N``
+    (m, n, n), ``C``, ``lift``, ``n_input``, ``kind``."""
+
+    kind = "bilinear"
+
+    def __init__(self, K: np.ndarray, B: np.ndarray, N: np.ndarray, lift) -> None:  # noqa: ANN001
+        self.K, self.B, self.N, self.lift = K, B, N, lift
+        self.C = np.eye(K.shape[0])[: lift.n_in]
+        self.n_input = B.shape[1]
+
+    def rollout_lifted(self, z0: np.ndarray, plan: np.ndarray) -> np.ndarray:
+        z, out = z0, []
+        for u in plan:
+            z = self.K @ z + self.B @ u + np.tensordot(u, self.N, axes=1) @ z
+            out.append(self.C @ z)
+        return np.concatenate(out)
+
+
+def _toy_bilinear(scale: float) -> _Bilinear:
+    from koopcli.observables import state_lift
+
+    rng = np.random.default_rng(5)
+    lift = state_lift(2)
+    K = np.array([[1.0, 0.01, 0.0], [-0.05, 0.98, 0.0], [0.0, 0.0, 1.0]])
+    B = np.array([[0.0], [0.01], [0.0]])
+    N = scale * rng.normal(size=(1, 3, 3)) * 0.01
+    N[:, 2] = 0.0  # the constant stays constant
+    return _Bilinear(K, B, N, lift)
+
+
+def test_bilinear_mpc_sensitivity_matches_finite_differences() -> None:
+    from koopcli.control.mpc import BilinearMPC
+
+    model = _toy_bilinear(1.0)
+    mpc = BilinearMPC(model, 8, MPCWeights.diagonal([1.0, 0.1], 1e-3), 2.0)  # type: ignore[arg-type]
+    z0 = np.array([0.3, -0.2, 1.0])
+    plan = np.linspace(-0.5, 0.7, 8)[:, None]
+    Y, G = mpc.linearise(z0, plan)
+    np.testing.assert_allclose(Y, model.rollout_lifted(z0, plan), rtol=0, atol=1e-14)
+    fd = np.empty_like(G)
+    for j in range(8):
+        d = np.zeros_like(plan)
+        d[j] = 1e-6
+        fd[:, j] = (model.rollout_lifted(z0, plan + d) - model.rollout_lifted(z0, plan - d)) / 2e-6
+    np.testing.assert_allclose(G, fd, rtol=0, atol=1e-8)
+
+
+def test_bilinear_mpc_without_input_term_is_the_linear_mpc() -> None:
+    from koopcli.control.mpc import BilinearMPC
+    from koopcli.models.base import LinearKoopman
+
+    toy = _toy_bilinear(0.0)
+    w = MPCWeights.diagonal([100.0, 1.0], 1e-3, 1e-3)
+    lin = KoopmanMPC(LinearKoopman(toy.K, toy.C, toy.lift, toy.B), 15, w, 1.0, eps=1e-8)
+    bil = BilinearMPC(toy, 15, w, 1.0, sqp_iterations=2, eps=1e-8)  # type: ignore[arg-type]
+    x = np.array([0.4, 0.1])
+    for _ in range(3):  # a few steps: the warm starts and the rate term agree too
+        a, b = lin.control(x, 0.0), bil.control(x, 0.0)
+        assert b == pytest.approx(a, abs=1e-5)
+        x = x + np.array([0.01 * x[1], 0.01 * a])

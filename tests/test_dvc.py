@@ -89,7 +89,8 @@ def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[lis
 
 def test_stage_names() -> None:
     assert set(STAGES) == {
-        "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "evaluate", "control",
+        "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "train-bl", "evaluate",
+        "control",
         "report"
     }
 

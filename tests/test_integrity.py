@@ -28,8 +28,8 @@ from .test_cli import common, copy_study, one_error_line
 
 
 def chunk_files(array_dir: Path) -> list[Path]:
-    """The chunk files of one zarr v3 array, in a stable order."""
-    return sorted(p for p in (array_dir / "c").rglob("*") if p.is_file())
+    """The chunk files of one zarr v3 array (flat keys ``c.0.0``), in a stable order."""
+    return sorted(p for p in array_dir.iterdir() if p.is_file() and p.name.startswith("c."))
 
 
 def file_digest(path: Path) -> str:

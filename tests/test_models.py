@@ -69,7 +69,7 @@ def fit(name: str, training: TrainingSet, rbf: RbfLift, seed: int = 0):
     return spec.estimator(config).fit(training, context)
 
 
-@pytest.mark.parametrize("name", sorted(MODELS))
+@pytest.mark.parametrize("name", sorted(n for n, s in MODELS.items() if not s.needs_inputs))
 def test_every_model_fits_predicts_and_round_trips(
     name: str, training: TrainingSet, rbf: RbfLift, tmp_path: Path
 ) -> None:

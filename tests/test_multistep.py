@@ -37,7 +37,7 @@ def refine(training, base, seed: int = 1, **kw):
 
 
 def test_registry_names_a_base_for_every_multistep_model() -> None:
-    refining = {n: s.refines for n, s in MODELS.items() if s.refines}
+    refining = {n: s.refines for n, s in MODELS.items() if s.refines and not s.needs_inputs}
     assert refining["rbf_ms"] == "rbf" and refining["poly_ms"] == "poly"
     for name, base in refining.items():
         assert name == f"{base}_ms" and base in MODELS and MODELS[base].refines is None

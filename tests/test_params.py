@@ -33,7 +33,7 @@ def test_shipped_params_validate(path: Path) -> None:
         assert params.stride(entry) >= 1
         for model in params.top.rbf_models:
             assert params.rbf_set(entry, model).n_centers > 0
-        for model in params.all_models:
+        for model in params.models_of(entry):
             config = params.model_config_for(entry, model)
             assert isinstance(config, MODELS[model].estimator.Config)
 
@@ -256,7 +256,7 @@ def test_systems_must_map_entries_to_known_modules() -> None:
         lambda r: r.update(systems=["block"])
     )
     msg = bad(lambda r: r.update(systems={"block": "cube"}))
-    assert "systems.block: unknown system 'cube'" in msg and "'block', 'peg'" in msg
+    assert "systems.block: unknown system 'cube'" in msg and "'block', 'mujoco', 'peg'" in msg
 
 
 def test_a_model_in_the_wrong_list_names_the_right_one() -> None:

@@ -215,3 +215,30 @@ def test_block_sections_do_not_use_the_pegs_wording(tiny_study: Study) -> None:
     for section in ("From measured states", "Paired differences from rest",
                     "Overview: the study's questions", "Contents"):
         assert section in md
+
+
+def test_the_overview_reads_the_peg_insertion_task(tmp_path) -> None:
+    """The peg's control metrics (insertion rates) give their own overview line, not the
+    block's tracking error."""
+    import json
+
+    from koopcli.report.overview import control_line
+
+    def rate(n: int, low: float, high: float) -> dict:
+        return {"n": n, "rate": n / 50, "low": low, "high": high}
+
+    def block(ok: int, wedged: int, label: str) -> dict:
+        return {"label": label, "subsets": {"all": {
+            "n_tasks": 50, "success": rate(ok, 0.5, 0.99), "wedged": rate(wedged, 0.0, 0.2)}}}
+
+    metrics = {"task": "peg", "controllers": {
+        "koopman_mpc_a": block(45, 1, "Koopman MPC (a)"),
+        "koopman_mpc_b": block(48, 0, "Koopman MPC (b)"),
+        "passive": block(29, 11, "No force"),
+    }}
+    (tmp_path / "peg_u").mkdir()
+    (tmp_path / "peg_u" / "control_metrics.json").write_text(json.dumps(metrics))
+    line = control_line("peg_u", tmp_path)
+    assert line is not None and line.startswith("peg_u: tasks inserted")
+    assert line.index("Koopman MPC (b) 96%") < line.index("No force 58%")
+    assert "Koopman MPC (a)" not in line and "1 of the 2 Koopman MPCs" in line

@@ -1,6 +1,7 @@
-"""Closed-loop control of the systems through contact: Koopman MPC on a lifted linear model
-with inputs (OSQP), a PID baseline and nonlinear MPC on the true model (the accuracy
-reference), a closed-loop runner on the true simulator and the tracking metrics.
+"""Closed-loop control of the systems through contact: Koopman MPC on a lifted linear (or
+bilinear) model with inputs (OSQP), the block's PID and nonlinear MPC, the peg's insertion
+task with its compliant PD and sampling MPC on the true simulator (:mod:`.peg`),
+closed-loop runners on the true simulators and the metrics.
 
 Pure functions and small classes on arrays: no typer, zarr or params imports. The names
 below load their module on first use (PEP 562), so ``koopcli.params``, which imports
@@ -15,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from koopcli.control.closed_loop import ClosedLoopRun, Controller, run_closed_loop, run_many
     from koopcli.control.metrics import TrackingMetrics, summarise, tracking_metrics
-    from koopcli.control.mpc import KoopmanMPC, MPCWeights
+    from koopcli.control.mpc import BilinearMPC, KoopmanMPC, MPCWeights, mpc_for
     from koopcli.control.nmpc import BlockNMPC
     from koopcli.control.pid import PID, PIDGains, tune_pid
 
@@ -28,6 +29,8 @@ _WHERE = {
     "summarise": "metrics",
     "tracking_metrics": "metrics",
     "KoopmanMPC": "mpc",
+    "BilinearMPC": "mpc",
+    "mpc_for": "mpc",
     "MPCWeights": "mpc",
     "BlockNMPC": "nmpc",
     "PID": "pid",
@@ -46,6 +49,7 @@ def __getattr__(name: str) -> Any:
 
 __all__ = [
     "PID",
+    "BilinearMPC",
     "BlockNMPC",
     "ClosedLoopRun",
     "Controller",
@@ -56,6 +60,7 @@ __all__ = [
     "run_closed_loop",
     "run_many",
     "summarise",
+    "mpc_for",
     "tracking_metrics",
     "tune_pid",
 ]

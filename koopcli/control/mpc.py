@@ -16,6 +16,10 @@ size ``n``.
 OSQP MPC); each step rewrites ``l``/``u`` (the initial lifted state) and ``q`` (the target).
 With a dense ``K`` the equality block holds ``N n^2`` non-zeros, so it is only practical for
 small lifts; it is here as the check on the condensed form and for the benchmark.
+
+:class:`BilinearMPC` plans with a bilinear model (``+ sum_i u_i N_i z``) by linearised QPs
+about the shifted last plan, condensed the same way (:data:`MPCS` maps a model's ``kind``
+to its MPC, :func:`mpc_for` builds it).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from typing import Literal
 import numpy as np
 import osqp
 import scipy.sparse as sp
+from numba import njit
 
 from koopcli.control.edmdc import controlled
 from koopcli.models.base import LinearKoopman
@@ -231,3 +236,142 @@ class KoopmanMPC:
             z = self.model.K @ z + self.model.B @ plan[k * self.m : (k + 1) * self.m]
             out[k] = self.C @ z
         return out
+
+
+@njit(cache=True)
+def _linearise(K, B, Nflat, Nrows, C, z0, plan):  # noqa: ANN001, ANN202
+    """:meth:`BilinearMPC.linearise` compiled: the loop is 20 small products a step, so
+    in Python its overhead, not the arithmetic, set the step time."""
+    N, m = plan.shape
+    n = K.shape[0]
+    n_y = C.shape[0]
+    S = np.zeros((n, N * m))
+    Y = np.empty(N * n_y)
+    Gamma = np.zeros((N * n_y, N * m))
+    z = z0.copy()
+    for k in range(N):
+        u = plan[k]
+        A = K + np.dot(u, Nflat).reshape(n, n)
+        nz = np.dot(Nrows, z)
+        for i in range(m):
+            S[:, k * m + i] = B[:, i] + nz[i * n:(i + 1) * n]
+        if k:
+            S[:, : k * m] = np.dot(A, np.ascontiguousarray(S[:, : k * m]))
+        z = np.dot(A, z) + np.dot(B, u)
+        Y[k * n_y:(k + 1) * n_y] = np.dot(C, z)
+        Gamma[k * n_y:(k + 1) * n_y, : (k + 1) * m] = np.dot(
+            C, np.ascontiguousarray(S[:, : (k + 1) * m]))
+    return Y, Gamma
+
+
+class BilinearMPC(KoopmanMPC):
+    """MPC on a bilinear lifted model ``z_{k+1} = K z_k + B u_k + sum_i u_{k,i} N_i z_k``
+    by sequential QPs about the last plan.
+
+    Each step shifts the last plan ``U`` by one interval, rolls the bilinear model out
+    under it from the lifted measured state (``z``), and linearises about that rollout:
+    ``dz_{k+1} = A_k dz_k + B_k du_k`` with ``A_k = K + sum_i u_{k,i} N_i`` and
+    ``B_k = B + [N_1 z_k .. N_m z_k]``, ``dz_0 = 0``. The outputs are then affine in the
+    inputs, ``Y = Y(U) + Gamma (U' - U)``, and the QP in ``U'`` is condensed as for the
+    linear model: same cost, same bounds, one OSQP problem whose Hessian values (not its
+    pattern) are rewritten each iteration, warm-started. ``sqp_iterations`` QPs per step,
+    each about the previous one's plan.
+    """
+
+    def __init__(self, model: LinearKoopman, horizon: int, weights: MPCWeights,
+                 u_max: float | np.ndarray, *, sqp_iterations: int = 2, eps: float = 1e-4,
+                 max_iter: int = 4000) -> None:
+        if getattr(model, "N", None) is None:
+            raise ValueError("BilinearMPC needs a bilinear model (K, B, N)")
+        if sqp_iterations < 1:
+            raise ValueError(f"sqp_iterations={sqp_iterations} must be at least 1")
+        self.sqp_iterations = int(sqp_iterations)
+        super().__init__(model, horizon, weights, u_max, form="condensed", eps=eps,
+                         max_iter=max_iter)
+
+    def _build_condensed(self, settings: dict) -> None:
+        N, m, n_y = self.N, self.m, self.C.shape[0]
+        nU = N * m
+        self._Qbar = np.kron(np.eye(N), self.weights.Q)
+        D, E = self._rate_matrices()
+        Rd = np.kron(np.eye(N), self.weights.R_d)
+        self._P0 = 2.0 * (np.kron(np.eye(N), self.weights.R) + D.T @ Rd @ D)
+        self._H = 2.0 * D.T @ Rd @ E
+        self._Ir = np.kron(np.ones((N, 1)), np.eye(n_y))
+        pattern = sp.triu(sp.csc_matrix(np.ones((nU, nU))), format="csc")
+        self._rows = pattern.indices.copy()
+        self._cols = np.repeat(np.arange(nU), np.diff(pattern.indptr))
+        bound = np.tile(self.u_max, N)
+        pattern.data[:] = self._P0[self._rows, self._cols] + np.where(
+            self._rows == self._cols, 1.0, 0.0)  # any positive definite start
+        self._solver.setup(pattern, np.zeros(nU), sp.identity(nU, format="csc"), -bound,
+                           bound, **settings)
+
+    def reset(self) -> None:
+        super().reset()
+        self._plan = np.zeros((self.N, self.m))
+
+    def linearise(self, z0: np.ndarray, plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Outputs ``Y`` (N n_y,) of the bilinear rollout from ``z0`` under ``plan``
+        (N, m) and their sensitivity ``Gamma`` (N n_y, N m) to the plan."""
+        if not hasattr(self, "_Nflat"):
+            n, m = self.model.K.shape[0], self.m
+            self._Nflat = np.ascontiguousarray(self.model.N.reshape(m, n * n))
+            self._Nrows = np.ascontiguousarray(self.model.N.reshape(m * n, n))
+            self._K = np.ascontiguousarray(self.model.K)
+            self._B = np.ascontiguousarray(self.model.B)
+            self._Cc = np.ascontiguousarray(self.C)
+        return _linearise(self._K, self._B, self._Nflat, self._Nrows, self._Cc,
+                          np.ascontiguousarray(z0, dtype=np.float64),
+                          np.ascontiguousarray(plan, dtype=np.float64))
+
+    def control(self, x: np.ndarray, target: float | np.ndarray) -> float | np.ndarray:
+        t0 = time.perf_counter()
+        z0 = self.model.lift.transform(np.asarray(x, float)[None])[0]
+        r = np.tile(self.reference(target), self.N)
+        plan = np.vstack([self._plan[1:], self._plan[-1:]])
+        status, iters = "solved", 0
+        for _ in range(self.sqp_iterations):
+            Y, G = self.linearise(z0, plan)
+            if not (np.all(np.isfinite(Y)) and np.all(np.isfinite(G))):
+                status = "diverged rollout"
+                plan = np.zeros_like(plan)
+                break
+            U = plan.reshape(-1)
+            GtQ = G.T @ self._Qbar
+            P = self._P0 + 2.0 * GtQ @ G
+            q = 2.0 * GtQ @ (Y - G @ U - r) - self._H @ self.u_prev
+            self._solver.update(Px=P[self._rows, self._cols], q=q)
+            res = self._solver.solve(raise_error=False)
+            iters += int(res.info.iter)
+            if res.x is None or not np.all(np.isfinite(res.x)):
+                status = str(res.info.status)
+                break
+            status = str(res.info.status)
+            plan = np.clip(res.x.reshape(self.N, self.m), -self.u_max, self.u_max)
+        u0 = np.clip(plan[0], -self.u_max, self.u_max)
+        self._plan = plan
+        self.last_solve_s = time.perf_counter() - t0
+        self.last_status = status
+        self.last_iter = iters
+        self.last_plan = plan.reshape(-1)
+        self.u_prev = u0
+        return float(u0[0]) if self.m == 1 else u0
+
+
+MPCS = {"linear": KoopmanMPC, "bilinear": BilinearMPC}
+"""A model's ``kind`` -> the MPC that plans with it."""
+
+
+def mpc_for(model: LinearKoopman, horizon: int, weights: MPCWeights,
+            u_max: float | np.ndarray, *, eps: float, max_iter: int,
+            sqp_iterations: int) -> KoopmanMPC:
+    """The MPC of ``model``'s kind (:data:`MPCS`): one condensed QP for a linear model,
+    ``sqp_iterations`` linearised QPs per step for a bilinear one."""
+    kind = getattr(model, "kind", "linear")
+    if kind not in MPCS:
+        raise ValueError(f"no MPC plans with a {kind!r} model ({', '.join(MPCS)})")
+    if kind == "bilinear":
+        return BilinearMPC(model, horizon, weights, u_max, sqp_iterations=sqp_iterations,
+                           eps=eps, max_iter=max_iter)
+    return KoopmanMPC(model, horizon, weights, u_max, eps=eps, max_iter=max_iter)

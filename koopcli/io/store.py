@@ -260,6 +260,9 @@ class GroupWriter:
         group.create_array(
             leaf, shape=shape, dtype=dtype, chunks=chunks,
             compressors=[ZstdCodec(), Crc32cCodec()],
+            # flat chunk keys (c.0.0 beside zarr.json, not c/0/0): a third of the folders,
+            # which is what DVC walks per directory dep (benchmarks/README.md)
+            chunk_key_encoding={"name": "default", "separator": "."},
             config={"write_empty_chunks": True},
         )
         self._finite[name] = finite and dtype.kind in "fc"

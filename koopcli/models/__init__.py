@@ -20,6 +20,7 @@ from koopcli.models.base import (
     ModelConfig,
     TrainingSet,
 )
+from koopcli.models.bilinear import Bilinear, BilinearKoopman
 from koopcli.models.combined import Combined
 from koopcli.models.constant_velocity import ConstantVelocity, ConstantVelocityModel
 from koopcli.models.dkn import Dkn
@@ -46,7 +47,9 @@ class ModelSpec:
     colour: str = "tab:green"
     refines: str | None = None
     """The model whose fitted artefact this one starts from (``<base>_ms``: list the base
-    under ``multistep``)."""
+    under ``multistep``; ``<base>_bl``: under ``bilinear.bases``)."""
+    needs_inputs: bool = False
+    """Only for entries with recorded inputs (``bilinear.entries``)."""
 
 
 MODELS: dict[str, ModelSpec] = {
@@ -66,6 +69,20 @@ MODELS: dict[str, ModelSpec] = {
                          colour="darkolivegreen", refines="poly"),
     "dmd_ms": ModelSpec(MultiStep, "DMD on [x, 1] refined on multi-step rollouts",
                         role="yardstick", colour="indigo", refines="dmd"),
+    "rbf_bl": ModelSpec(Bilinear, "rbf with a bilinear input term (same lift)",
+                        colour="royalblue", refines="rbf", needs_inputs=True),
+    "rbf_large_bl": ModelSpec(Bilinear, "rbf_large with a bilinear input term",
+                              colour="darkcyan", refines="rbf_large", needs_inputs=True),
+    "rbf_uniform_bl": ModelSpec(Bilinear, "rbf_uniform with a bilinear input term",
+                                colour="slategray", refines="rbf_uniform", needs_inputs=True),
+    "poly_bl": ModelSpec(Bilinear, "poly with a bilinear input term (same monomials)",
+                         colour="yellowgreen", refines="poly", needs_inputs=True),
+    "dkn_bl": ModelSpec(Bilinear, "dkn's learned lift, K and B with a bilinear input term",
+                        colour="darkorange", refines="dkn", needs_inputs=True),
+    "combined_bl": ModelSpec(Bilinear, "combined's lift, K and B with a bilinear input term",
+                             colour="firebrick", refines="combined", needs_inputs=True),
+    "dmd_bl": ModelSpec(Bilinear, "DMD on [x, 1] with a bilinear input term",
+                        role="yardstick", colour="plum", refines="dmd", needs_inputs=True),
     "poly": ModelSpec(Poly, "EDMD on monomials of the standardised state", colour="tab:olive"),
     "dkn": ModelSpec(Dkn, "Deep Koopman Network, eq. (4)", deep=True, colour="tab:orange"),
     "combined": ModelSpec(Combined, "DKN with the fixed RBFs in the lift, eq. (4) with "
@@ -84,7 +101,7 @@ MODELS: dict[str, ModelSpec] = {
 }
 
 FITTED: dict[str, type[FittedModel]] = {
-    cls.kind: cls for cls in (LinearKoopman, NearestTrajectories, NearestSamples,
+    cls.kind: cls for cls in (LinearKoopman, BilinearKoopman, NearestTrajectories, NearestSamples,
                               ConstantVelocityModel)
 }
 """Fitted-model types by the ``kind`` stored with their arrays."""
@@ -93,6 +110,11 @@ FITTED: dict[str, type[FittedModel]] = {
 def multistep_name(base: str) -> str:
     """The registry name of the multi-step refinement of ``base``."""
     return f"{base}_ms"
+
+
+def bilinear_name(base: str) -> str:
+    """The registry name of ``base`` with a bilinear input term."""
+    return f"{base}_bl"
 
 
 def get_model(name: str) -> ModelSpec:
@@ -105,6 +127,7 @@ def get_model(name: str) -> ModelSpec:
 
 __all__ = [
     "FITTED",
+    "BilinearKoopman",
     "MODELS",
     "Estimator",
     "FitContext",
@@ -114,6 +137,7 @@ __all__ = [
     "ModelConfig",
     "ModelSpec",
     "TrainingSet",
+    "bilinear_name",
     "get_model",
     "multistep_name",
 ]

@@ -13,6 +13,8 @@ so ``ridge`` is relative and does not depend on the units of the observables, an
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from koopcli.models.base import (
@@ -42,11 +44,13 @@ def _has_inputs(data: TrainingData) -> bool:
 
 
 def accumulate_gram(
-    lift: Lift, data: TrainingData, max_pairs: int = 100_000
+    lift: Lift, data: TrainingData, max_pairs: int = 100_000,
+    features: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """``G = W^T W``, ``A = W^T Z'`` over all pairs, and the pair count, with ``W = Z``
     (n_lift columns) or, when ``data`` carries inputs, ``W = [Z U]`` (n_lift + n_input
-    columns: EDMDc); ``A`` is (columns of W, n_lift).
+    columns: EDMDc), or ``W = features(Z, U)`` when given (the bilinear fit); ``A`` is
+    (columns of W, n_lift).
 
     Each chunk of whole trajectories is lifted once; its pairs are rows ``t`` and ``t + 1``
     of the same window, and its inputs the window's ``u[:length - 1]``. ``data`` in memory
@@ -54,9 +58,9 @@ def accumulate_gram(
     """
     n = lift.n_out
     with_u = _has_inputs(data)
-    m = data.n_input if with_u else 0
-    G = np.zeros((n + m, n + m))
-    A = np.zeros((n + m, n))
+    if features is not None and not with_u:
+        raise ValueError("input features need a training set with inputs")
+    G = A = None
     count = 0
     inputs = data.input_chunks(max_pairs) if with_u else None
     for windows in data.window_chunks(max_pairs):
@@ -70,10 +74,17 @@ def accumulate_gram(
             u_now = np.concatenate(next(inputs))
             if u_now.shape[0] != z_now.shape[0]:
                 raise ValueError(f"{u_now.shape[0]} inputs for {z_now.shape[0]} pairs")
-            z_now = np.concatenate([z_now, u_now], axis=1)
+            z_now = (np.concatenate([z_now, u_now], axis=1) if features is None
+                     else features(z_now, u_now))
+        if G is None:
+            G = np.zeros((z_now.shape[1], z_now.shape[1]))
+            A = np.zeros((z_now.shape[1], n))
         G += z_now.T @ z_now
         A += z_now.T @ z_next
         count += z_now.shape[0]
+    if G is None:  # no pairs: the Gram of the plain lift, all zeros
+        m = data.n_input if with_u else 0
+        G, A = np.zeros((n + m, n + m)), np.zeros((n + m, n))
     return G, A, count
 
 

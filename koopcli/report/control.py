@@ -1,6 +1,7 @@
 """Report section "Control through contact": Koopman MPC against PID and NMPC in closed loop
-on the true simulator, from ``koop control``'s artefacts (``data/<entry>/control/``,
-``control_metrics.json``) and, when this machine recorded them, its solve times."""
+on the true simulator (the block; the peg's insertion task is :mod:`.control_peg`), from
+``koop control``'s artefacts (``data/<entry>/control/``, ``control_metrics.json``) and,
+when this machine recorded them, its solve times."""
 
 from __future__ import annotations
 
@@ -188,12 +189,31 @@ def failure_sentences(m: dict[str, Any]) -> list[str]:
     return out
 
 
-def _read_runs(out_dir: Path, names: list[str], entry: str) -> dict[str, dict[str, np.ndarray]]:
+_RUN_KEYS = {"block": ("t", "states", "targets"),
+             "peg": ("states", "task", "steps", "outcome")}
+
+
+def _read_runs(out_dir: Path, names: list[str], entry: str, task: str = "block"
+               ) -> dict[str, dict[str, np.ndarray]]:
     runs = {}
     for name in names:
         art = open_group(out_dir / f"{name}.zarr", "control", f"`koop control --system {entry}`")
-        runs[name] = {k: art.array(k) for k in ("t", "states", "targets")}
+        runs[name] = {k: art.array(k) for k in _RUN_KEYS[task]}
     return runs
+
+
+def _solve_times(data_dir: Path, entry: str, m: dict[str, Any]) -> dict[str, Any]:
+    """The recorded solve times of the run that made ``m``, or {} (another run, or none)."""
+    timing_file = timing_path(data_dir, entry, "control")
+    if not timing_file.is_file():
+        return {}
+    try:
+        recorded = json.loads(timing_file.read_text())
+        if recorded.get("fingerprint") == m["fingerprint"]:
+            return dict(recorded["solve_times"])
+    except (OSError, ValueError, KeyError):
+        pass
+    return {}
 
 
 def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -> None:
@@ -205,7 +225,7 @@ def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -
     try:
         m = json.loads(path.read_text())
         names = list(m["controllers"])
-        runs = _read_runs(control_dir(data_dir, entry), names, entry)
+        runs = _read_runs(control_dir(data_dir, entry), names, entry, m.get("task", "block"))
     except (OSError, ValueError, KeyError, KoopError) as exc:
         doc.paragraph(f"Control results unreadable ({exc}); rerun koop control --system {entry}.")
         return
@@ -233,6 +253,11 @@ def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -
                           f"data/{entry}/models/{model}.zarr); rerun koop control --system "
                           f"{entry}.")
             return
+    if m.get("task") == "peg":
+        from koopcli.report.control_peg import peg_section
+
+        peg_section(doc, m, runs, _solve_times(data_dir, entry, m))
+        return
     p, labels = m["params"], {n: m["controllers"][n]["label"] for n in names}
     plans = "; ".join(
         f"{model} (lifted size {info['n_lift']}): {_mm(info['open_loop']['rms_x_to_horizon_m'])}"
@@ -254,15 +279,7 @@ def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -
     doc.figure(trajectories_figure(runs, labels, show, m["band"], p["success_tol"]),
                f"{entry}: closed-loop position against the target (dashed, grey: the success "
                f"tolerance) for each controller; red dotted: the sticking band.")
-    timing_file = timing_path(data_dir, entry, "control")
-    times: dict[str, Any] = {}
-    if timing_file.is_file():
-        try:
-            recorded = json.loads(timing_file.read_text())
-            if recorded.get("fingerprint") == m["fingerprint"]:
-                times = recorded["solve_times"]
-        except (OSError, ValueError, KeyError):
-            times = {}
+    times = _solve_times(data_dir, entry, m)
     conf = f"{m['confidence']:.0%}"
     rows = []
     for subset in ("all", "inside", "outside"):

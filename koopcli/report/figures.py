@@ -255,6 +255,10 @@ def pair_cell_style(mean: float, status: str) -> tuple[str, str]:
     return (better if mean < 0 else worse), hatch
 
 
+ANNOTATE_MAX = 14
+"""Largest number of models whose pairwise matrix carries the mean in each cell."""
+
+
 def pairwise_matrix(
     panels: Mapping[str, tuple[Sequence[str], np.ndarray, Sequence[Sequence[str]]]],
     title: str,
@@ -268,6 +272,9 @@ def pairwise_matrix(
     from matplotlib.patches import Patch, Rectangle
 
     n_max = max((len(m) for m, _, _ in panels.values()), default=1)
+    # numbers in the cells while they stay legible and cheap to draw; beyond, the folded
+    # table under the figure holds them (a 23-model panel has 506 cells)
+    annotate = n_max <= ANNOTATE_MAX
     size = 0.42 * n_max + 1.6
     fig, axes = plt.subplots(1, max(1, len(panels)), figsize=(size * len(panels), size + 0.7),
                              squeeze=False)
@@ -281,7 +288,7 @@ def pairwise_matrix(
                     face, hatch = pair_cell_style(float(mean[i, j]), status[i][j])
                 ax.add_patch(Rectangle((j, i), 1, 1, facecolor=face, hatch=hatch,
                                        edgecolor="0.75", lw=0.5, gid=f"{models[i]}|{models[j]}"))
-                if i != j and np.isfinite(mean[i, j]):
+                if annotate and i != j and np.isfinite(mean[i, j]):
                     strong = status[i][j] == "separated"
                     ax.text(j + 0.5, i + 0.5, f"{mean[i, j]:.2g}", ha="center", va="center",
                             fontsize=6, color="white" if strong else "black")

@@ -19,7 +19,7 @@ from koopcli.errors import KoopError
 from koopcli.io.artefacts import model_path
 from koopcli.io.store import open_group
 from koopcli.metrics_schema import TO_END, Metrics
-from koopcli.models import MODELS
+from koopcli.models import MODELS, multistep_name
 from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
@@ -28,10 +28,12 @@ from koopcli.report.summary import interval_text, oriented, verdict_text
 
 
 def refinements(names: list[str]) -> list[tuple[str, str]]:
-    """``(base, refined)`` for every model in ``names`` whose registry entry refines a base
-    also in ``names`` (from ``ModelSpec.refines``, never from the names)."""
+    """``(base, refined)`` for every multi-step model in ``names`` whose registry entry
+    refines a base also in ``names`` (from ``ModelSpec.refines``; the bilinear forms, which
+    also start from a base, have their own section)."""
     return [(MODELS[m].refines, m) for m in names  # type: ignore[misc]
-            if m in MODELS and MODELS[m].refines is not None and MODELS[m].refines in names]
+            if m in MODELS and MODELS[m].refines is not None and MODELS[m].refines in names
+            and m == multistep_name(MODELS[m].refines)]
 
 
 def _diff_cell(records: list, refined: str, base: str) -> tuple[str, str]:

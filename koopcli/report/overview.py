@@ -16,6 +16,7 @@ from typing import Any
 from koopcli.io.artefacts import control_metrics_path
 from koopcli.metrics_schema import TO_END, Comparison, Interval, TaskOutcomes
 from koopcli.models import MODELS
+from koopcli.report.bilinear import bilinear_lines
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
 from koopcli.report.measured import steps
@@ -90,6 +91,25 @@ def _mm(iv: dict[str, Any]) -> str:
     return f"{iv['mean'] * 1e3:.3g} [{iv['low'] * 1e3:.3g}, {iv['high'] * 1e3:.3g}] mm"
 
 
+def _rate(iv: dict[str, Any]) -> str:
+    return f"{iv['rate']:.0%} [{iv['low']:.0%}, {iv['high']:.0%}]"
+
+
+def peg_control_line(entry: str, subsets: dict[str, Any], labels: dict[str, str],
+                     koopman: list[str]) -> str:
+    """Insertion rate (Wilson intervals over the same tasks) of the best Koopman MPC, then of
+    the controllers that are not Koopman MPC."""
+    best = max(koopman, key=lambda n: subsets[n]["success"]["rate"])
+    level = sum(subsets[n]["success"]["rate"] == subsets[best]["success"]["rate"]
+                for n in koopman)
+    others = [n for n in subsets if n not in koopman]
+    parts = [f"{labels[n]} {_rate(subsets[n]['success'])}, wedged "
+             f"{subsets[n]['wedged']['n']}" for n in [best, *others]]
+    return (f"{entry}: tasks inserted, best Koopman MPC first ({level} of the "
+            f"{len(koopman)} Koopman MPCs reach its rate; Wilson intervals over "
+            f"{subsets[best]['n_tasks']} tasks): " + "; ".join(parts) + ".")
+
+
 def control_line(entry: str, data_dir: Path) -> str | None:
     """Closed-loop RMS error of the best Koopman MPC against the other controllers (all
     tasks), from control_metrics.json."""
@@ -102,6 +122,8 @@ def control_line(entry: str, data_dir: Path) -> str | None:
     koopman = [n for n in subsets if n.startswith("koopman_mpc_")]
     if not koopman:
         return None
+    if m.get("task") == "peg":
+        return peg_control_line(entry, subsets, labels, koopman)
     best = min(koopman, key=lambda n: subsets[n]["rms_error"]["mean"])
     others = [n for n in subsets if n not in koopman]
     parts = [f"{labels[n]} {_mm(subsets[n]['rms_error'])}, success "
@@ -127,6 +149,8 @@ def overview(evidence: list[Evidence], controls: dict[str, str], data_dir: Path,
         ("3. ... and predicting from measured states (as a controller uses them)?", []),
         ("4. Do the models get the task's outcome right?", []),
         ("5. Does Koopman MPC control through contact?", []),
+        ("6. Do inputs acting through the lift (bilinear models) predict better than a "
+         "linear B?", []),
     ]
     for ev in evidence:
         s = ev.ctx.summary
@@ -157,6 +181,8 @@ def overview(evidence: list[Evidence], controls: dict[str, str], data_dir: Path,
         line = outcome_line(ev.ctx.entry, outcomes) if outcomes else None
         if line:
             questions[3][1].append((line, ev.anchors.get("outcomes", rest)))
+        for line in bilinear_lines(s):
+            questions[5][1].append((line, ev.anchors.get("bilinear", rest)))
     for entry, anchor in controls.items():
         line = control_line(entry, data_dir)
         if line:

@@ -138,7 +138,9 @@ def pairwise_section(
         f"the same drops (models ordered by their mean at {label(order_key)}). Blue: the row "
         "model's error is lower, red: higher; strong colour: separated after Holm's "
         "correction; pale and hatched: separated before the correction only; grey: not "
-        "separated.",
+        "separated." + ("" if len(order) <= figs.ANNOTATE_MAX else
+                        f" With {len(order)} models the cells carry no numbers; the folded "
+                        "table below has every pair's."),
     )
     doc.paragraph(holm_paragraph(comps, label))
     if all(c in names for c in CLAIM):

@@ -13,6 +13,9 @@ For one study entry of the block whose trajectories record inputs
 3. one Koopman MPC (OSQP) per model, the grid-tuned PID and NMPC on the same held-out tasks
    in closed loop on the true simulator, at the models' step.
 
+The peg's insertion task (``control.<entry>.task: peg``) is
+:func:`koopcli.stages.control_peg.run_peg`.
+
 Writes ``data/<entry>/control/<controller>.zarr`` (states, inputs, targets, starts; byte-
 stable, no wall times), ``data/<entry>/control_metrics.json`` (tracking metrics with
 intervals over tasks; no wall times) and the solve times to the timing file, outside DVC's
@@ -21,6 +24,7 @@ outputs.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from collections.abc import Sequence
@@ -30,10 +34,11 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from koopcli.control import PID, BlockNMPC, KoopmanMPC, MPCWeights, run_many, tune_pid
+from koopcli.control import PID, BlockNMPC, MPCWeights, run_many, tune_pid
 from koopcli.control.closed_loop import ClosedLoopRun
 from koopcli.control.config import ControlConfig
 from koopcli.control.metrics import tracking_metrics
+from koopcli.control.mpc import mpc_for
 from koopcli.errors import ParamsError
 from koopcli.io.artefacts import (  # noqa: F401 - path helpers re-exported for callers
     TrajectorySet,
@@ -88,15 +93,22 @@ def _block(params: Params, entry: str, cfg: ControlConfig) -> SlidingBlock:
             f"{cfg.u_max * block.config.breakaway_force:.4g} N exceeds the excitation bound "
             f"simulate.{entry}.excitation.u_max = {exc.u_max[0]:.4g} N the models learned from")
     for name in cfg.models:
-        if name not in params.all_models:
-            raise ParamsError(f"control.{entry}.models: {name!r} is not a model of the study "
-                              f"({', '.join(params.all_models)})")
+        if name not in params.models_of(entry):
+            raise ParamsError(f"control.{entry}.models: {name!r} is not a model of the entry "
+                              f"({', '.join(params.models_of(entry))})")
     return block
 
 
 def controller_name(model: str) -> str:
     """Artefact name of the Koopman MPC that plans with ``model``."""
     return f"koopman_mpc_{model}"
+
+
+def mpc_label(name: str, model: LinearKoopman) -> str:
+    """The report label of the Koopman MPC that plans with ``model``."""
+    if getattr(model, "kind", "linear") == "bilinear":
+        return f"Koopman MPC ({name}, bilinear SQP, OSQP)"
+    return f"Koopman MPC ({name}, OSQP)"
 
 
 def load_models(params: Params, entry: str, cfg: ControlConfig, data_dir: Path,
@@ -243,6 +255,23 @@ def solve_time_summary(runs: Sequence[ClosedLoopRun]) -> dict[str, Any]:
 # --- the stage ---------------------------------------------------------------------------
 
 
+def _one_blas_thread(fn: Any) -> Any:
+    """Run ``fn`` with BLAS on one thread: the closed loops are small products beside the
+    numba simulator's threads, and several BLAS threads per product only oversubscribe the
+    cores (a bilinear MPC step took 9.4 ms with them, 5.3 ms without). The solve times are
+    then one core's, as in ``benchmarks/control.md``."""
+
+    @functools.wraps(fn)
+    def inner(*args: Any, **kwargs: Any) -> Any:
+        from threadpoolctl import threadpool_limits  # scikit-learn's dependency
+
+        with threadpool_limits(1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return inner
+
+
+@_one_blas_thread
 def run(
     params: Params,
     entry: str,
@@ -251,8 +280,13 @@ def run(
     metrics_out: Path,
     timing: Path,
 ) -> dict[str, Any]:
-    """Control runs of study entry ``entry`` on its trained models under ``data_dir``."""
+    """Control runs of study entry ``entry`` on its trained models under ``data_dir``: the
+    block's tracking task or the peg's insertion task (``control.<entry>.task``)."""
     cfg = params.control(entry)
+    if cfg.task == "peg":
+        from koopcli.stages.control_peg import run_peg
+
+        return run_peg(params, entry, data_dir, out_dir, metrics_out, timing)
     block = _block(params, entry, cfg)
     data = read_trajectories(trajectories_path(data_dir, entry), entry)
     check_trajectories(params, entry, data)
@@ -308,12 +342,13 @@ def run(
 
     weights = MPCWeights.diagonal(list(q), cfg.r_input, cfg.r_rate)
     controllers: dict[str, Any] = {
-        controller_name(name): KoopmanMPC(model, cfg.horizon, weights, u_max,
-                                          eps=cfg.osqp_eps, max_iter=cfg.osqp_max_iter)
+        controller_name(name): mpc_for(model, cfg.horizon, weights, u_max, eps=cfg.osqp_eps,
+                                       max_iter=cfg.osqp_max_iter,
+                                       sqp_iterations=cfg.sqp_iterations)
         for name, model in models.items()
     }
     controllers |= {"pid": PID(gains, dt, u_max), "nmpc": nmpc}
-    labels = {controller_name(n): f"Koopman MPC ({n}, OSQP)" for n in models} | {
+    labels = {controller_name(n): mpc_label(n, m) for n, m in models.items()} | {
         "pid": CONTROLLERS["pid"], "nmpc": CONTROLLERS["nmpc"]}
     inputs = {"trajectories": data.fingerprint,
               **{f"model:{n}": fp for n, fp in model_fps.items()}}

@@ -39,7 +39,8 @@ from koopcli.io.artefacts import (
 )
 from koopcli.io.store import write_file_atomic
 from koopcli.metrics_schema import TO_END, parse_metrics
-from koopcli.models import MODELS
+from koopcli.models import MODELS, LinearKoopman
+from koopcli.models.bilinear import relifted_rollout
 from koopcli.observables.rbf import StateScaling
 from koopcli.params import EvaluateConfig, Params, dump
 from koopcli.seeding import rng_for
@@ -95,6 +96,36 @@ def check_refined(entry: str, model: str, loaded: Any, evaluated: dict[str, Any]
             f"{loaded.path}: stale, it was refined from another {base!r} model than the one "
             f"evaluated beside it; rerun `koop train --system {entry} --model {model}`"
         )
+
+
+def relifted_diagnostic(members: list[Any], true: np.ndarray, u: np.ndarray, end: np.ndarray,
+                        std: np.ndarray, pose_idx: list[int], linear: np.ndarray,
+                        confidence: float) -> dict[str, Any] | None:
+    """The re-lifted rollout of a Koopman model with inputs, ``x_{t+1} = C step(lift(x_t),
+    u_t)`` (not a Koopman prediction): pose nRMSE up to each drop's end (mean over members,
+    t interval over drops) and its paired difference from the model's own rollout
+    (``linear``: (n_members, n_drops), the same drops). ``None`` for a model without B."""
+    if not all(isinstance(mem, LinearKoopman) and mem.B is not None for mem in members):
+        return None
+    per_member = []
+    for mem in members:
+        pred = relifted_rollout(mem, true[:, 0], true.shape[1] - 1, u)
+        with np.errstate(over="ignore", invalid="ignore"):
+            scaled = (pred - true) / std
+            pose_nerr = np.sqrt(np.mean(scaled[..., pose_idx] ** 2, axis=-1))
+        per_member.append(per_drop_rms(pose_nerr, end, None))
+    relift = np.mean(per_member, axis=0)
+    own = np.mean(linear, axis=0)
+    finite = np.isfinite(relift) & np.isfinite(own)
+    ci = m.t_interval(relift[finite], confidence)
+    diff = m.t_interval(relift[finite] - own[finite], confidence)
+    return m.json_safe({
+        "mean": float(ci.mean), "ci_low": float(ci.low), "ci_high": float(ci.high),
+        "model_mean": float(own[finite].mean()) if finite.any() else None,
+        "diff_mean": float(diff.mean), "diff_low": float(diff.low),
+        "diff_high": float(diff.high), "n_drops": int(finite.sum()),
+        "n_diverged": int((~np.isfinite(relift)).sum()),
+    })
 
 
 def family_intervals(errors: dict[str, np.ndarray], confidence: float, n_boot: int,
@@ -270,7 +301,8 @@ def run(
     tree: dict[str, Any] = {}
     plots: dict[str, str] = {}
     rollout_seconds: dict[str, float] = {}
-    for model in params.all_models:
+    relifted: dict[str, Any] = {}
+    for model in params.models_of(entry):
         path = model_path(data_dir, entry, model)
         loaded = read_model(path, entry, model)
         check_model(params, entry, model, loaded, data)
@@ -334,6 +366,11 @@ def run(
             info.update(m.spectral_summary(eig))
         tree[model] = node
         summary_models[model] = info
+        if u_val is not None and spec.role == "koopman":
+            diag = relifted_diagnostic(loaded.members, true, u_val, end, std, pose_idx,
+                                       errors[TO_END][model], config.confidence)
+            if diag is not None:
+                relifted[model] = diag
 
     for key in keys:
         for model, interval in family_intervals(errors[key], config.confidence, config.n_boot,
@@ -363,12 +400,13 @@ def run(
         "comparisons": comparisons,
         "horizon_coverage": horizon_coverage(end, config.horizons),
         "measured": _measured_summary(batch, measured_errors, config, params.seed),
+        "relifted": relifted,
     })
     inputs = {"trajectories": data.fingerprint,
               **{k: v["model_fingerprint"] for k, v in summary_models.items()}}
     attrs = {
         "entry": entry,
-        "models": list(params.all_models),
+        "models": list(params.models_of(entry)),
         "stride": stride,
         "params": dump(config),
         "seed": params.seed,

@@ -74,4 +74,4 @@ def check_model(params: Params, entry: str, model: str, loaded: Any, data: Any) 
 def evaluation_fingerprint(params: Params, entry: str, inputs: dict[str, str]) -> str:
     """What an evaluation of ``entry`` with ``params`` from ``inputs`` records."""
     return fingerprint("evaluate", entry, params.seed, dump(params.evaluate),
-                       params.stride(entry), list(params.all_models), inputs)
+                       params.stride(entry), list(params.models_of(entry)), inputs)

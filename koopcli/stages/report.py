@@ -27,6 +27,7 @@ from koopcli.report import (
     SystemContext,
 )
 from koopcli.report import figures as figs
+from koopcli.report.bilinear import bilinear_section
 from koopcli.report.control import control_section
 from koopcli.report.document import Document
 from koopcli.report.fits import learning_section, multistep_section
@@ -148,9 +149,9 @@ def _stale_params(params: Params, entry: str, summary: Metrics, attrs: dict) -> 
     if attrs.get("stride") != stride:
         return (f"made at stride {attrs.get('stride')}, params.yaml holds "
                 f"train.{entry}.stride={stride}")
-    if list(attrs.get("models", [])) != list(params.all_models):
+    if list(attrs.get("models", [])) != list(params.models_of(entry)):
         return (f"made for models {list(attrs.get('models', []))}, params.yaml lists "
-                f"{list(params.all_models)}")
+                f"{list(params.models_of(entry))}")
     return ""
 
 
@@ -283,6 +284,9 @@ def _entry_section(doc: Document, ctx: SystemContext, data_dir: Path) -> Evidenc
     ms_anchor = multistep_section(doc, s)
     if ms_anchor:
         evidence.anchors["multistep"] = ms_anchor
+    bl_anchor = bilinear_section(doc, s)
+    if bl_anchor:
+        evidence.anchors["bilinear"] = bl_anchor
     learning = learning_section(doc, ctx, data_dir)
     if learning:
         evidence.anchors["learning"] = learning
@@ -316,7 +320,8 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
         f"Made by {_code_version()} from params hash {fingerprint(params.dump())}. Entries: "
         f"{', '.join(f'{k} ({v})' for k, v in params.systems.items())}; models: "
         + "; ".join(f"{n} ({MODELS[n].role}: {MODELS[n].description})"
-                    for n in params.all_models) + "."
+                    for n in dict.fromkeys(m for e in params.systems
+                                           for m in params.models_of(e))) + "."
     )
     top = len(doc.blocks)
     evidence: list[Evidence] = []

@@ -34,7 +34,7 @@ from koopcli.simulation import (
     run_chunk,
 )
 from koopcli.stages.freshness import simulation_fingerprint
-from koopcli.systems import get_system
+from koopcli.systems import RECORDED, get_system
 
 
 class InProcess:
@@ -102,6 +102,10 @@ def run(
     """
     config = params.simulation(entry)
     module = params.module(entry)
+    if module in RECORDED:  # recorded trajectories are imported, not simulated
+        from koopcli.systems.recorded.importer import run as import_recorded
+
+        return import_recorded(params, entry, out, timing)
     sim = get_system(module)(config)
     t = config.time_grid()
     n_train, n_val = config.n_train, config.n_val
