@@ -242,3 +242,28 @@ def test_the_overview_reads_the_peg_insertion_task(tmp_path) -> None:
     assert line is not None and line.startswith("peg_u: tasks inserted")
     assert line.index("Koopman MPC (b) 96%") < line.index("No force 58%")
     assert "Koopman MPC (a)" not in line and "1 of the 2 Koopman MPCs" in line
+
+
+def test_the_overview_ranks_block_controllers_by_final_error(tmp_path) -> None:
+    """The RMS over a run is mostly the initial offset, shared by every controller: the
+    block's overview line picks and shows the final error."""
+    import json
+
+    from koopcli.report.overview import control_line
+
+    def block(final: float, rms: float, label: str) -> dict:
+        iv = {"mean": final, "low": final - 0.001, "high": final + 0.001}
+        return {"label": label, "subsets": {"all": {
+            "final_error": iv, "rms_error": {"mean": rms, "low": rms, "high": rms},
+            "success": {"rate": 0.9}}}}
+
+    metrics = {"controllers": {
+        "koopman_mpc_a": block(0.020, 0.300, "Koopman MPC (a)"),  # lower RMS, worse end
+        "koopman_mpc_b": block(0.008, 0.309, "Koopman MPC (b)"),
+        "nmpc": block(0.011, 0.308, "NMPC"),
+    }}
+    (tmp_path / "block_u").mkdir()
+    (tmp_path / "block_u" / "control_metrics.json").write_text(json.dumps(metrics))
+    line = control_line("block_u", tmp_path)
+    assert line is not None and "final position error" in line
+    assert "Koopman MPC (b) 8 [7, 9] mm" in line and "Koopman MPC (a)" not in line

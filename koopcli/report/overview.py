@@ -111,8 +111,8 @@ def peg_control_line(entry: str, subsets: dict[str, Any], labels: dict[str, str]
 
 
 def control_line(entry: str, data_dir: Path) -> str | None:
-    """Closed-loop RMS error of the best Koopman MPC against the other controllers (all
-    tasks), from control_metrics.json."""
+    """Closed-loop final error (block) or insertion rate (peg) of the best Koopman MPC
+    against the other controllers (all tasks), from control_metrics.json."""
     try:
         m = json.loads(control_metrics_path(data_dir, entry).read_text())
         subsets = {n: c["subsets"]["all"] for n, c in m["controllers"].items()}
@@ -124,12 +124,14 @@ def control_line(entry: str, data_dir: Path) -> str | None:
         return None
     if m.get("task") == "peg":
         return peg_control_line(entry, subsets, labels, koopman)
-    best = min(koopman, key=lambda n: subsets[n]["rms_error"]["mean"])
+    # the RMS over a run is mostly the initial offset, the same for every controller: the
+    # final error tells them apart
+    best = min(koopman, key=lambda n: subsets[n]["final_error"]["mean"])
     others = [n for n in subsets if n not in koopman]
-    parts = [f"{labels[n]} {_mm(subsets[n]['rms_error'])}, success "
+    parts = [f"{labels[n]} {_mm(subsets[n]['final_error'])}, success "
              f"{subsets[n]['success']['rate']:.0%}" for n in [best, *others]]
-    return (f"{entry}: closed-loop RMS position error over all tasks, best Koopman MPC first "
-            "(t intervals over tasks): " + "; ".join(parts) + ".")
+    return (f"{entry}: closed-loop final position error over all tasks, best Koopman MPC "
+            "first (t intervals over tasks): " + "; ".join(parts) + ".")
 
 
 def overview(evidence: list[Evidence], controls: dict[str, str], data_dir: Path,
