@@ -124,10 +124,11 @@ train:                       # only what the study sets; `koop params train.<ent
     dkn:                     # the paper's 1000-observable block DKN
       n_observables: 1000
       windows_per_epoch: 2048
-      max_epochs: 8          # ~10 s per epoch at 1000 observables on 2 cores: the budget
+      max_epochs: 30         # a cap: early stopping (patience 5) on the refitted model ends it
+      monitor_trajectories: 40   # the per-epoch refit at 1003 observables: ~19,000 pairs
     combined:                # 200 learned observables (Table I) + the RBF set, gamma_rbf 0.1
       windows_per_epoch: 4096
-      max_epochs: 12
+      max_epochs: 40
   block_u:                   # with inputs: EDMD fits [K B] (EDMDc), the deep models learn B
     stride: 1                # inputs are held one output interval: stride 1
     freeze: {}               # no B: the state held whatever the force
@@ -148,10 +149,10 @@ train:                       # only what the study sets; `koop params train.<ent
     rbf_uniform: {}
     dkn:                     # 200 learned (not block's 1000): the 30-minute budget
       windows_per_epoch: 2048
-      max_epochs: 10
+      max_epochs: 40
     combined:
       windows_per_epoch: 2048
-      max_epochs: 10
+      max_epochs: 40
   peg:
     stride: 5                # model step 0.5 ms
     freeze: {}
@@ -168,11 +169,11 @@ train:                       # only what the study sets; `koop params train.<ent
     dkn:                     # k = 20 steps per window (Table I: 10 ms at 0.5 ms steps)
       n_observables: 250     # same lifted size as rbf (250) and combined (200 + 50)
       windows_per_epoch: 4096
-      max_epochs: 20         # ~2-4 s per epoch on 2 cores: the 30-minute budget, see README
+      max_epochs: 40         # a cap: early stopping on the refitted model ends each fit
       replicates: 3
     combined:                # one fit per replicate of its RBF set (3); 200 observables
       windows_per_epoch: 4096
-      max_epochs: 20
+      max_epochs: 40
   peg_u:                     # with inputs: EDMDc, and the deep models learn B
     stride: 5
     freeze: {}
@@ -191,8 +192,8 @@ train:                       # only what the study sets; `koop params train.<ent
     rbf: {}
     rbf_large: {}
     rbf_uniform: {}
-    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 6}   # one seed: budget
-    combined: {windows_per_epoch: 4096, max_epochs: 6}
+    dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 40}   # one seed: budget
+    combined: {windows_per_epoch: 4096, max_epochs: 40}
 control:                     # Koopman MPC through contact, closed loop on the true block
   block_u:                   # `koop params control.block_u` lists every setting
     # one Koopman MPC per model trained on block_u's inputs; poly_bl is planned by the

@@ -1,16 +1,21 @@
-"""Cached DVC commands and koop's start-up, with and without ruamel's C parser.
+"""Cached DVC commands, the fixed cost of one stage and koop's start-up.
 
 Plain script, run in an up-to-date study: ``python benchmarks/bench_dvc.py [--repeat 3]``.
-Prints a Markdown table of the median wall time of ``dvc status``, a cached ``dvc repro``
-(nothing to run) and ``koop --help`` over ``--repeat`` runs, each DVC command once with
-``ruamel.yaml.clib`` importable and once with it blocked (``sys.modules`` entry ``None``),
-interleaved so that the machine's drift hits both alike. Needs the study's ``dvc.lock`` to
-match the workspace (else ``dvc repro`` would run stages: the script refuses).
+Prints a Markdown table of the median wall time over ``--repeat`` runs of ``dvc status``, a
+cached ``dvc repro`` (nothing to run), the cheapest stage alone (``koop train --system block
+--model freeze``, a fit of 0 s: imports, params, one read and one write) and through DVC
+(``dvc repro -s -f train@block-freeze``, which rewrites the same lock entry), and ``koop
+--help``. Each DVC status/repro runs once with ``ruamel.yaml.clib`` importable and once with
+it blocked (``sys.modules`` entry ``None``) unless ``--c-parser-only``; all are interleaved
+so that the machine's drift hits each alike. Needs the study's ``dvc.lock`` to match the
+workspace (else ``dvc repro`` would run stages: the script refuses).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -21,34 +26,59 @@ BLOCKED = ("import sys; sys.modules['_ruamel_yaml'] = None; "
 WITH_C = "import sys; from dvc.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
-def timed(argv: list[str]) -> tuple[float, str]:
+STAGE = "train@block-freeze"
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def timed(argv: list[str], env: dict[str, str] | None = None
+          ) -> tuple[tuple[float, float], str]:
+    """(wall, CPU) seconds of one run, and its output. The CPU time (user + system of the
+    command and its children) stays near the idle wall time on a busy machine."""
+    cpu = _children_cpu()
     started = time.perf_counter()
-    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    done = subprocess.run(argv, capture_output=True, text=True, check=False, env=env)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed: {done.stderr.strip()[-400:]}")
-    return time.perf_counter() - started, done.stdout + done.stderr
+    return (time.perf_counter() - started, _children_cpu() - cpu), done.stdout + done.stderr
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--c-parser-only", action="store_true",
+                    help="skip the runs with ruamel's C parser blocked")
     args = ap.parse_args()
     py = sys.executable
+    # the stage's command is `koop ...`: the interpreter's own bin folder first on PATH
+    env = {**os.environ, "PATH": os.pathsep.join([os.path.dirname(py), os.environ["PATH"]])}
     commands = {"dvc status": ["status", "-q"], "cached dvc repro": ["repro"]}
-    times: dict[tuple[str, str], list[float]] = {}
+    parsers = [("C parser", WITH_C)] + ([] if args.c_parser_only else
+                                        [("pure Python", BLOCKED)])
+    times: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for _ in range(args.repeat):
         for label, dvc_args in commands.items():
-            for parser, code in (("C parser", WITH_C), ("pure Python", BLOCKED)):
-                seconds, out = timed([py, "-c", code, *dvc_args])
+            for parser, code in parsers:
+                seconds, out = timed([py, "-c", code, *dvc_args], env)
                 if "Running stage" in out:
                     raise SystemExit("dvc repro ran a stage: bring the study up to date first")
                 times.setdefault((label, parser), []).append(seconds)
-        seconds, _ = timed([py, "-m", "koopcli", "--help"])
+        seconds, _ = timed([py, "-m", "koopcli", "train", "--system", "block", "--model",
+                            "freeze"], env)
+        times.setdefault(("koop train --system block --model freeze", "-"), []).append(seconds)
+        seconds, _ = timed([py, "-c", WITH_C, "repro", "-s", "-f", STAGE], env)
+        times.setdefault((f"dvc repro -s -f {STAGE}", "C parser"), []).append(seconds)
+        seconds, _ = timed([py, "-m", "koopcli", "--help"], env)
         times.setdefault(("koop --help", "-"), []).append(seconds)
-    print(f"| command | ruamel parser | median wall (s) over {args.repeat} |")
-    print("|---|---|---|")
+    print(f"| command | ruamel parser | median wall (s) over {args.repeat} | median CPU (s) |")
+    print("|---|---|---|---|")
     for (label, parser), values in times.items():
-        print(f"| {label} | {parser} | {statistics.median(values):.2f} |")
+        wall = statistics.median(v[0] for v in values)
+        cpu = statistics.median(v[1] for v in values)
+        print(f"| {label} | {parser} | {wall:.2f} | {cpu:.2f} |")
 
 
 if __name__ == "__main__":

@@ -421,12 +421,26 @@ def load_params(path: str | Path = "params.yaml") -> Params:
     if not p.is_file():
         raise ParamsError(f"{p}: params file not found")
     try:
-        raw = yaml.safe_load(p.read_text(encoding="utf-8"))
+        text = p.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ParamsError(f"{p}: cannot be read ({exc})") from None
+    try:
+        raw = _safe_load(text)
     except yaml.YAMLError as exc:
         raise ParamsError(f"{p}: not valid YAML: {exc}".replace("\n", " ")) from None
     return parse_params(raw, str(p))
+
+
+def _safe_load(text: str) -> Any:
+    """``yaml.safe_load`` through libyaml where PyYAML has it (a tenth of the time, the same
+    document); a document it refuses is parsed again in Python for PyYAML's own message."""
+    loader = getattr(yaml, "CSafeLoader", None)
+    if loader is not None:
+        try:
+            return yaml.load(text, Loader=loader)  # noqa: S506 - the C twin of SafeLoader
+        except yaml.YAMLError:
+            pass
+    return yaml.safe_load(text)
 
 
 def fingerprint(*parts: Any) -> str:

@@ -168,7 +168,8 @@ def test_zarr_path_with_inputs_equals_the_in_memory_path(forced, family):
         a, b = getattr(in_memory.model, name), getattr(streamed.model, name)
         assert a.tobytes() == b.tobytes(), name
     for key in in_memory.history:
-        if key != "val_rollout_nrmse":  # the validation set is read in groups here
+        # the validation set is read in groups here
+        if key not in ("val_rollout_nrmse", "val_refit_nrmse"):
             assert in_memory.history[key] == streamed.history[key], key
-    np.testing.assert_allclose(streamed.history["val_rollout_nrmse"],
-                               in_memory.history["val_rollout_nrmse"], rtol=1e-5)
+    for key in ("val_rollout_nrmse", "val_refit_nrmse"):
+        np.testing.assert_allclose(streamed.history[key], in_memory.history[key], rtol=1e-5)

@@ -162,6 +162,8 @@ def test_training_lowers_the_multistep_validation_loss(block_data):
     assert min(h["val_loss"]) < 0.5 * h["val_loss"][0]
     assert h["train_loss"][-1] < h["train_loss"][0]
     assert fit.info["spectral_radius"] <= 1.0 + 1e-9
+    # without a refit, early stopping watches the eq. (4) validation loss
+    assert fit.info["monitor"] == "eq4"
     assert fit.info["best_epoch"] == int(np.argmin(h["val_loss"])) + 1
     # patience 50 never runs out in 6 epochs: the cap ends the fit
     assert fit.info["stop_reason"] == "max_epochs" and not fit.info["stopped_early"]
@@ -452,3 +454,31 @@ def test_divergence_after_a_finished_epoch_keeps_the_best_state(block_data, monk
     assert fit.history["val_loss"] == straight.history["val_loss"]
     assert fit.info["best_epoch"] == straight.info["best_epoch"]
     np.testing.assert_array_equal(fit.model.K, straight.model.K)
+
+
+def test_the_monitor_scores_what_is_exported(block_data):
+    """The watched value of an epoch is the validation rollout NRMSE of that epoch's net,
+    refitted on the monitor's training trajectories: with all of them, the export itself."""
+    from koopcli.models.deep_source import spread_indices
+
+    cfg = DknConfig(**{**TINY, "max_epochs": 3, "refit": True, "monitor_trajectories": 10_000})
+    fit = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=3))
+    h = fit.history
+    assert fit.info["monitor"] == "refit_rollout"
+    best = fit.info["best_epoch"]
+    assert best == int(np.argmin(h["val_refit_nrmse"])) + 1
+    assert fit.info["best_val_loss"] == min(h["val_refit_nrmse"])
+    # the best epoch's net is the exported one, refitted on every training trajectory
+    assert fit.info["val_rollout_nrmse"] == pytest.approx(h["val_refit_nrmse"][best - 1],
+                                                          rel=1e-9)
+    assert list(spread_indices(10, 4)) == [0, 3, 6, 9]
+    assert list(spread_indices(3, 8)) == [0, 1, 2]
+
+
+def test_the_eq4_monitor_and_a_fit_without_refit_watch_the_validation_loss(block_data):
+    for update in ({"monitor": "eq4", "refit": True}, {"refit": False}):
+        cfg = DknConfig(**{**TINY, "max_epochs": 3, **update})
+        fit = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=1))
+        assert fit.info["monitor"] == "eq4"
+        assert all(math.isnan(v) for v in fit.history["val_refit_nrmse"])
+        assert fit.info["best_epoch"] == int(np.argmin(fit.history["val_loss"])) + 1

@@ -107,11 +107,10 @@ def test_validation_read_in_groups_agrees_to_rounding(block_set):
     assert max(log.requests) <= 2
     np.testing.assert_array_equal(streamed.model.K, in_memory.model.K)
     for key in in_memory.history:
-        if key != "val_rollout_nrmse":
+        if key not in ("val_rollout_nrmse", "val_refit_nrmse"):
             assert streamed.history[key] == in_memory.history[key], key
-    np.testing.assert_allclose(
-        streamed.history["val_rollout_nrmse"], in_memory.history["val_rollout_nrmse"], rtol=1e-5
-    )
+    for key in ("val_rollout_nrmse", "val_refit_nrmse"):
+        np.testing.assert_allclose(streamed.history[key], in_memory.history[key], rtol=1e-5)
     assert streamed.info["val_rollout_nrmse"] == pytest.approx(
         in_memory.info["val_rollout_nrmse"], rel=1e-12
     )

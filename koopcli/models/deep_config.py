@@ -55,7 +55,8 @@ class DeepKoopmanConfig(ModelConfig):
         100, gt=0, description="epoch budget (200 observables: ~1.3 s/epoch on 2 CPU cores)"
     )
     patience: int = Field(
-        8, ge=1, description="stop after this many epochs without a better validation loss"
+        5, ge=1, description="stop after this many epochs without a better watched score "
+        "(see monitor)"
     )
     min_delta: float = Field(
         0.0,
@@ -63,6 +64,17 @@ class DeepKoopmanConfig(ModelConfig):
         lt=1,
         description="relative improvement of the best validation loss that resets the "
         "patience (0: any improvement)",
+    )
+    monitor: Literal["refit_rollout", "eq4"] = Field(
+        "refit_rollout",
+        description="what early stopping (and the best epoch) watches: refit_rollout = the "
+        "validation rollout NRMSE of the model that is exported (K, B refitted by least "
+        "squares on the epoch's lift over monitor_trajectories training trajectories); "
+        "eq4 = the eq. (4) loss on the validation windows. Without refit: eq4",
+    )
+    monitor_trajectories: int = Field(
+        400, gt=0, description="training trajectories (evenly spread) whose pairs give the "
+        "monitor's per-epoch refit"
     )
     val_fraction: float = Field(
         0.1,

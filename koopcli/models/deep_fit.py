@@ -35,24 +35,33 @@ _PROGRESS_KEYS = (
     "loss_g",
     "loss_rbf",
     "val_rollout_nrmse",
+    "val_refit_nrmse",
     "spectral_radius",
 )
 
 
 @contextlib.contextmanager
 def _torch_settings(device: str) -> Iterator[None]:
-    """Use every CPU core and deterministic kernels for the fit, then restore."""
+    """Use every CPU core for a CPU fit, deterministic kernels on an accelerator; restore.
+
+    On the CPU the fit's kernels (dense products, element-wise maps, reductions) are
+    deterministic for a fixed thread count already, and ``use_deterministic_algorithms``
+    would import torch's compiler stack (about 2 s a stage on 2 cores) for nothing.
+    """
     threads = torch.get_num_threads()
+    on_cpu = device == "cpu"
     det = torch.are_deterministic_algorithms_enabled()
     det_warn = torch.is_deterministic_algorithms_warn_only_enabled()
     try:
-        if device == "cpu":
+        if on_cpu:
             torch.set_num_threads(max(1, len(os.sched_getaffinity(0))))
-        torch.use_deterministic_algorithms(True, warn_only=True)
+        else:
+            torch.use_deterministic_algorithms(True, warn_only=True)
         yield
     finally:
         torch.set_num_threads(threads)
-        torch.use_deterministic_algorithms(det, warn_only=det_warn)
+        if not on_cpu:
+            torch.use_deterministic_algorithms(det, warn_only=det_warn)
 
 
 def _split(n_traj: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -143,8 +152,19 @@ def fit_deep_koopman(
         net = net.to(device=torch.device(context.device), dtype=dtype)
         weights = LossWeights(cfg.gamma_y, cfg.gamma_g, gamma_rbf, cfg.gamma_d)
         layout = Layout(cfg.k, rbf, dtype, torch.device(context.device))
+        monitor = None
+        if cfg.monitor == "refit_rollout" and cfg.refit and len(val_idx):
+            monitor_set = parts.train_subset(cfg.monitor_trajectories)
+
+            def monitor(trained: DeepKoopmanNet) -> float:
+                # the validation rollouts of what would be exported now, refitted on a
+                # fixed subset of the training pairs (the export refits on all of them)
+                model, _ = export_model(trained, monitor_set, scaling, rbf, cfg)
+                return val_rollout_nrmse(model, parts.val_trajectories(), scaling.std)
+
         trainer = Trainer(cfg, net, weights, family, context.seed,
-                          parts.windows("train", layout), parts.windows("val", layout), where)
+                          parts.windows("train", layout), parts.windows("val", layout), where,
+                          monitor)
         payload = load_checkpoint(ckpt, context.fingerprint, structure) if ckpt else None
         if payload is not None:
             trainer.restore(payload)
@@ -170,6 +190,7 @@ def fit_deep_koopman(
         "spectral_radius": export_info.pop("spectral_radius"),
         "best_epoch": state.best_epoch,
         "best_val_loss": state.best_val,
+        "monitor": "refit_rollout" if monitor is not None else "eq4",
         "epochs_run": state.epoch_done,
         "stopped_epoch": state.stopped_epoch,
         "stop_reason": state.stop_reason,

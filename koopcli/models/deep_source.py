@@ -177,6 +177,10 @@ class DataParts(ABC):
     def val_trajectories(self) -> Iterable[Trajectories]:
         """The validation trajectories, in groups (one group in memory)."""
 
+    @abstractmethod
+    def train_subset(self, n: int) -> TrainingSet:
+        """At most ``n`` training trajectories, evenly spread (the monitor's refit set)."""
+
 
 @dataclass
 class MemoryParts(DataParts):
@@ -192,6 +196,11 @@ class MemoryParts(DataParts):
 
     def val_trajectories(self) -> Iterable[Trajectories]:
         return [(self.val.x, self.val.u, self.val.length)]
+
+    def train_subset(self, n: int) -> TrainingSet:
+        idx = spread_indices(self.train.length.size, n)
+        u = None if self.train.u is None else self.train.u[idx]
+        return TrainingSet(self.train.x[idx], self.train.length[idx], u=u)
 
 
 @dataclass
@@ -210,6 +219,25 @@ class ChunkedParts(DataParts):
 
     def val_trajectories(self) -> Iterable[Trajectories]:
         return row_groups(self.val, self.group_rows)
+
+    def train_subset(self, n: int) -> TrainingSet:
+        # read once, group by group, and held (memory of n trajectories), not a pass over
+        # the blocks every epoch
+        idx = spread_indices(self.train.length.size, n)
+        assert self.train.read_rows is not None
+        reads = [self.train.read_rows(idx[lo : lo + self.group_rows])
+                 for lo in range(0, idx.size, self.group_rows)]
+        x = np.concatenate([np.asarray(r[0], dtype=np.float64) for r in reads])
+        u = (None if reads[0][1] is None
+             else np.concatenate([np.asarray(r[1], dtype=np.float64) for r in reads]))
+        return TrainingSet(x, self.train.length[idx], u=u)
+
+
+def spread_indices(n_total: int, n: int) -> np.ndarray:
+    """``min(n, n_total)`` sorted, unique indices of ``range(n_total)``, evenly spread."""
+    if n >= n_total:
+        return np.arange(n_total)
+    return np.unique(np.linspace(0, n_total - 1, n).round().astype(np.int64))
 
 
 def split_data(

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,6 +34,7 @@ HISTORY_COLUMNS = (
     "loss_rbf",
     "val_loss_y",
     "val_rollout_nrmse",
+    "val_refit_nrmse",
     "lr",
     "spectral_radius",
     "spectral_radius_unclipped",
@@ -102,8 +104,12 @@ class Trainer:
         train: WindowSource,
         val: WindowSource,
         where: str,
+        monitor: Callable[[DeepKoopmanNet], float] | None = None,
     ) -> None:
         self.cfg, self.net, self.weights, self.family = cfg, net, weights, family
+        # the validation score of the exported model (lower is better) that early stopping
+        # watches; None: the eq. (4) validation loss
+        self.monitor = monitor
         self.where = where  # the params key named in error messages
         p = next(net.parameters())
         self.dtype, self.device = p.dtype, p.device
@@ -214,7 +220,10 @@ class Trainer:
         for key, value in row.items():
             st.history[key].append(float(value))
         has_val = self.val_ids is not None
-        monitor = row["val_loss"] if has_val else row["train_loss"]
+        objective = row["val_loss"] if has_val else row["train_loss"]
+        watched = row["val_refit_nrmse"]
+        # a diverged refit rollout (inf) is a bad epoch, never the best
+        monitor = watched if self.monitor is not None and has_val else objective
         # an improvement must beat the best by min_delta (relative) to reset the patience
         if monitor < st.best_val - cfg.min_delta * abs(st.best_val) or (
             monitor < st.best_val and st.best_state is None
@@ -223,7 +232,7 @@ class Trainer:
             st.best_state = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
         else:
             st.bad_epochs += 1
-        self.step_schedule(monitor)
+        self.step_schedule(objective)
         st.epoch_done = int(row["epoch"])
         if has_val and st.bad_epochs >= cfg.patience:
             self.stop("patience", st.epoch_done)
@@ -246,6 +255,10 @@ class Trainer:
             val_loss, val_y, val_roll = self.validate()
             if self.val_ids is not None and math.isnan(val_loss):
                 raise self._diverged(epoch, math.nan)
+            val_refit = (
+                self.monitor(self.net)
+                if self.monitor is not None and self.val_ids is not None else math.nan
+            )
         except TrainingDivergedError:
             if self.state.best_state is None:
                 raise
@@ -263,6 +276,7 @@ class Trainer:
             "loss_rbf": means["rbf"],
             "val_loss_y": val_y,
             "val_rollout_nrmse": val_roll,
+            "val_refit_nrmse": val_refit,
             "lr": lr,
             "spectral_radius": rho,
             "spectral_radius_unclipped": rho_raw,

@@ -16,11 +16,10 @@ prediction keeps the increment last available instead of extrapolating.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from pydantic import Field
-from scipy.spatial import cKDTree
 
 from koopcli.models.base import (
     Estimator,
@@ -32,6 +31,9 @@ from koopcli.models.base import (
 )
 from koopcli.observables import Tree
 from koopcli.observables.rbf import StateScaling
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 
 class NearestSamples(FittedModel):
@@ -84,6 +86,8 @@ class NearestSamples(FittedModel):
 
     def _tree(self, threshold: int) -> tuple[cKDTree, np.ndarray]:
         if threshold not in self._trees:
+            from scipy.spatial import cKDTree  # here: loading params does not load scipy
+
             eligible = np.flatnonzero(self._future >= threshold)
             # sliding-midpoint splits: half the build time of median splits, same answers
             tree = cKDTree(self._s[eligible], balanced_tree=False)

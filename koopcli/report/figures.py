@@ -315,12 +315,13 @@ def learning_curves(
     curves: Mapping[str, Mapping[int, tuple[np.ndarray, np.ndarray]]],
     best: Mapping[str, Mapping[int, int | None]],
     title: str,
+    ylabels: Mapping[str, str] | None = None,
 ) -> Figure:
     """Validation loss per epoch, one panel per model and one line per member, a marker at
     each member's best epoch (the state kept).
 
     ``curves[model][member] = (epoch, val_loss)``; ``best[model][member]`` the best epoch
-    (None: not recorded).
+    (None: not recorded); ``ylabels[model]`` what the curve is (default "validation loss").
     """
     n = max(1, len(curves))
     cols = min(n, 3)
@@ -340,7 +341,7 @@ def learning_curves(
         if np.all(np.concatenate([c[1] for c in members.values()]) > 0):
             ax.set_yscale("log")
         ax.set_xlabel("epoch (iteration for a multi-step refinement)")
-        ax.set_ylabel("validation loss")
+        ax.set_ylabel((ylabels or {}).get(model, "validation loss"), fontsize=8)
         ax.set_title(model, fontsize=9)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7)

@@ -104,8 +104,19 @@ def split_members(history: dict[str, np.ndarray]) -> dict[int, dict[str, np.ndar
             for k in np.unique(member)}
 
 
+WATCHED = "val_refit_nrmse"
+"""The history column of a deep fit's early-stopping monitor (the refitted model's
+validation rollout NRMSE); NaN throughout when the fit watched its eq. (4) loss."""
+
+
+def watched_column(h: dict[str, np.ndarray]) -> str:
+    """The column early stopping watched: ``WATCHED`` where recorded, else ``val_loss``."""
+    col = h.get(WATCHED)
+    return WATCHED if col is not None and np.isfinite(col).any() else "val_loss"
+
+
 def _from_csv(member: int, h: dict[str, np.ndarray]) -> MemberFit:
-    loss = h.get("val_loss")
+    loss = h.get(watched_column(h))
     epoch = h["epoch"]
     best = None
     if loss is not None and np.isfinite(loss).any():
@@ -154,7 +165,7 @@ def learning_section(doc: Document, ctx: SystemContext, data_dir: Path) -> str |
     the table of where and why each fit stopped, for every model with a validation history
     (the deep models and the multi-step refinements)."""
     assert ctx.summary is not None
-    curves, best, rows, notes = {}, {}, [], []
+    curves, best, rows, notes, ylabels = {}, {}, [], [], {}
     for r in ctx.results:
         members = split_members(r.history)
         if not members or not all("val_loss" in h for h in members.values()):
@@ -163,7 +174,9 @@ def learning_section(doc: Document, ctx: SystemContext, data_dir: Path) -> str |
         if isinstance(info, str):
             notes.append(f"{r.name}: {info}, so read from the history CSV")
         fits = member_fits(r.history, info)
-        curves[r.name] = {k: (h["epoch"], h["val_loss"]) for k, h in members.items()}
+        curves[r.name] = {k: (h["epoch"], h[watched_column(h)]) for k, h in members.items()}
+        if all(watched_column(h) == WATCHED for h in members.values()):
+            ylabels[r.name] = "refitted model: validation rollout NRMSE"
         best[r.name] = {f.member: f.best_epoch for f in fits}
         rows += [[r.name, f.member, f.stop_reason, f.stopped_epoch, f.best_epoch,
                   f.last_epoch, f.best_val_loss, f.source] for f in fits]
@@ -171,18 +184,24 @@ def learning_section(doc: Document, ctx: SystemContext, data_dir: Path) -> str |
         return None
     anchor = doc.heading("Learning curves and where each fit stopped", 3)
     doc.figure(
-        figs.learning_curves(curves, best, f"{ctx.entry}: validation loss"),
-        f"{ctx.entry}: validation loss per epoch of each member of the deep models (eq. (4) "
-        "loss) and per iteration of the multi-step refinements (multi-step rollout loss); "
-        "the star marks the best epoch, whose state is the fitted model.",
+        figs.learning_curves(curves, best, f"{ctx.entry}: what early stopping watched",
+                             ylabels),
+        f"{ctx.entry}: per epoch of each member of a deep model, what its early stopping "
+        "watched: the validation rollout NRMSE (from each held-out training drop's first "
+        "state over its task window) of the model that would be exported at that epoch, K "
+        "(and B) refitted by least squares on the epoch's lift (or the eq. (4) validation "
+        "loss, where the panel says so); per iteration of a multi-step refinement, its "
+        "multi-step rollout loss. The star marks the best epoch, whose state is the fitted "
+        "model.",
     )
     doc.paragraph(
-        "Why each fit stopped: patience (the validation loss stopped improving), max_epochs "
+        "Why each fit stopped: patience (the watched validation score stopped improving), "
+        "max_epochs "
         "or max_iters (the budget ran out: the loss may still have been falling), diverged "
         "(the best state before it is kept). Stop reason and epochs come from the model "
         "artefact's fit_info; the last epoch is the history CSV's last row."
         + (" " + "; ".join(notes) + "." if notes else "")
     )
     doc.table(["model", "member", "stop reason", "stopped epoch", "best epoch",
-               "last epoch in history", "best validation loss", "source"], rows)
+               "last epoch in history", "best watched score", "source"], rows)
     return anchor

@@ -1,25 +1,33 @@
-"""Dynamical systems, one module each, looked up by name in ``SYSTEMS``."""
+"""Dynamical systems, one module each, looked up by name in ``SYSTEMS``.
+
+Each line names where the system's class lives; the module is imported on lookup, so a
+stage of the block never loads the peg's compiled kernels. A new system is one module and
+one line here.
+"""
 
 from __future__ import annotations
 
-from koopcli.systems.base import SimulationConfig, SimulationResult, System
-from koopcli.systems.block import SlidingBlock
-from koopcli.systems.mujoco import MujocoScene
-from koopcli.systems.peg import Peg
-from koopcli.systems.recorded import Recorded
+from typing import TYPE_CHECKING, Any
 
-SYSTEMS: dict[str, type[System]] = {
-    SlidingBlock.name: SlidingBlock,
-    Peg.name: Peg,
-    MujocoScene.name: MujocoScene,
-}
+from koopcli.registry import Registry
 
-RECORDED: dict[str, type[System]] = {Recorded.name: Recorded}
+if TYPE_CHECKING:
+    from koopcli.systems.base import System
+
+SYSTEMS: Registry[type[System]] = Registry({
+    "block": "koopcli.systems.block:SlidingBlock",
+    "peg": "koopcli.systems.peg.system:Peg",
+    "mujoco": "koopcli.systems.mujoco:MujocoScene",
+})
+
+RECORDED: Registry[type[System]] = Registry({"recorded": "koopcli.systems.recorded:Recorded"})
 """Systems whose trajectories are imported from files, not simulated: ``koop simulate``
 imports them (``koopcli.systems.recorded.importer``); they draw no initial states."""
 
-MODULES: dict[str, type[System]] = {**SYSTEMS, **RECORDED}
+MODULES: Registry[type[System]] = SYSTEMS | RECORDED
 """Every module a study entry may name (``systems: {<entry>: <module>}``)."""
+
+_BASE = ("SimulationConfig", "SimulationResult", "System")
 
 
 def get_system(name: str) -> type[System]:
@@ -28,6 +36,14 @@ def get_system(name: str) -> type[System]:
         return MODULES[name]
     except KeyError:
         raise KeyError(f"unknown system {name!r}; choose one of {sorted(MODULES)}") from None
+
+
+def __getattr__(name: str) -> Any:
+    if name in _BASE:
+        from koopcli.systems import base
+
+        return getattr(base, name)
+    raise AttributeError(f"module 'koopcli.systems' has no attribute {name!r}")
 
 
 __all__ = ["MODULES", "RECORDED", "SYSTEMS", "SimulationConfig", "SimulationResult", "System",

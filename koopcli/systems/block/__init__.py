@@ -15,7 +15,6 @@ from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
-from scipy.integrate import solve_ivp
 
 from koopcli.errors import SimulationError
 from koopcli.systems.base import (
@@ -190,6 +189,9 @@ class SlidingBlock(System):
         code path (and gives exactly the bytes) it always did. The Jacobian does not depend
         on a constant force. Raises ``RuntimeError`` with the integrator's message.
         """
+        # imported here: a stage that only reads the block's data does not load scipy
+        from scipy.integrate import solve_ivp
+
         fun = self.rhs if u == 0.0 else (lambda tt, s: self.rhs_input(tt, s, u))
         sol = solve_ivp(
             fun,

@@ -10,18 +10,24 @@ windows and outcomes), ``outcomes`` (phases). The names below are the package's 
 the compiled kernels that the modules share are public in their modules.
 """
 
+from typing import Any
+
 from koopcli.systems.peg.geometry import PegGeometry, PegPhysics, chamfer_outline
-from koopcli.systems.peg.metrics import (
-    contact_labels,
-    first_two_point_depth,
-    is_inserted,
-    mechanical_energy,
-    penetration_depth,
-    signed_distance,
-    state_derivative,
-    two_point_contact,
-)
 from koopcli.systems.peg.system import Peg, PegConfig, geometry_from_config, physics_from_config
+
+_METRICS = ("contact_labels", "first_two_point_depth", "is_inserted", "mechanical_energy",
+            "penetration_depth", "signed_distance", "state_derivative", "two_point_contact")
+"""Names of ``metrics`` (numba kernels), imported on first use: validating a peg's params
+loads no numba."""
+
+
+def __getattr__(name: str) -> Any:
+    if name in _METRICS:
+        from koopcli.systems.peg import metrics
+
+        return getattr(metrics, name)
+    raise AttributeError(f"module 'koopcli.systems.peg' has no attribute {name!r}")
+
 
 __all__ = [
     "Peg",

@@ -23,16 +23,15 @@ from koopcli.systems.base import (
     SimulationResult,
     System,
 )
-from koopcli.systems.peg import task as peg_task
-from koopcli.systems.peg.contact import gap_lower_bound
 from koopcli.systems.peg.geometry import (
     ContactModel,
     PegGeometry,
     PegPhysics,
 )
-from koopcli.systems.peg.integrate import integrate_fast, integrate_reference
-from koopcli.systems.peg.metrics import contact_labels, first_two_point_depth, is_inserted
 from koopcli.systems.peg.outcomes import contact_phases
+
+# The numba kernels (contact, integrate, metrics, task) are imported where they run: a params
+# check of a peg entry, or a stage of another entry, does not load numba.
 
 # The output interval must sample the contact oscillation at least this often.
 _SAMPLES_PER_CONTACT_PERIOD = 8
@@ -284,6 +283,8 @@ class Peg(System):
         x0[:, 3] = rng.uniform(*cfg.xdot_range, size=n)
         x0[:, 4] = rng.uniform(*cfg.ydot_range, size=n)
         x0[:, 5] = rng.uniform(*cfg.thetadot_range, size=n)
+        from koopcli.systems.peg.contact import gap_lower_bound
+
         g = geo.as_array()
         touching = [i for i in range(n) if gap_lower_bound(g, x0[i]) <= 0.0]
         if touching:
@@ -388,6 +389,8 @@ class Peg(System):
         progress: ProgressCallback | None,
     ) -> np.ndarray:
         """States (n_traj, n_steps, 6) from the configured integrator; ``u`` None: no input."""
+        from koopcli.systems.peg.integrate import integrate_fast, integrate_reference
+
         cfg = self.config
         g = self.geometry.as_array()
         p = self.physics.as_array(self.geometry)
@@ -399,6 +402,8 @@ class Peg(System):
 
     def _result(self, t: np.ndarray, x: np.ndarray) -> SimulationResult:
         """Trajectories with their contact labels and per-drop outcomes."""
+        from koopcli.systems.peg.metrics import contact_labels, first_two_point_depth, is_inserted
+
         return SimulationResult(
             t=t,
             x=x,
@@ -415,6 +420,8 @@ class Peg(System):
         """Free flight, in contact and after the first impact, from the true labels."""
         contact = per_sample.get("contact")
         if contact is None:
+            from koopcli.systems.peg.metrics import contact_labels
+
             contact = contact_labels(self.geometry, x)
         return contact_phases(contact)
 
@@ -426,6 +433,8 @@ class Peg(System):
     def task_windows(self, result: SimulationResult) -> dict[str, np.ndarray]:
         """Windows of the paper's regime (``peg_task``): up to the first two-point contact
         plus the settle, cut where the tilt leaves the domain."""
+        from koopcli.systems.peg import task as peg_task
+
         tilt = self.config.domain_tilt_max_deg
         return peg_task.task_windows(
             self.geometry,
@@ -437,7 +446,11 @@ class Peg(System):
     def focus_mask(self, x: np.ndarray, per_sample: dict[str, np.ndarray]) -> np.ndarray:
         """Samples in contact (any contact label)."""
         contact = per_sample.get("contact")
-        return (contact if contact is not None else contact_labels(self.geometry, x)) > 0
+        if contact is None:
+            from koopcli.systems.peg.metrics import contact_labels
+
+            contact = contact_labels(self.geometry, x)
+        return contact > 0
 
     def outcome_metrics(
         self,
@@ -457,6 +470,8 @@ class Peg(System):
         if end is None:
             end = np.full(x_true.shape[0], x_true.shape[1] - 1)
         end = np.minimum(end, x_true.shape[1] - 1)
+        from koopcli.systems.peg import task as peg_task
+
         return peg_task.outcome_metrics(
             self.geometry, x_pred, x_true, end, settle, self.config.wedge_slide_max
         )
