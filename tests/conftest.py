@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -87,6 +88,14 @@ class Study:
     params: Path
     data: Path
     reports: Path
+
+
+def output_digests(folder: Path, metrics: Path) -> dict[str, str]:
+    """sha256 of every file under a stage's output ``folder`` and of its ``metrics`` file,
+    keyed by the path relative to the folder's parent."""
+    files = sorted(p for p in folder.rglob("*") if p.is_file()) + [metrics]
+    return {str(p.relative_to(folder.parent)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in files}
 
 
 def koop(*args: str | Path):

@@ -4,7 +4,6 @@ report section."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -12,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import koop, tiny_params_dict, write_params
+from tests.conftest import koop, output_digests, tiny_params_dict, write_params
 
 TINY_CONTROL = {
     "models": ["rbf", "dmd"],
@@ -38,12 +37,6 @@ def _raw() -> dict:
         del raw["train"]["block"][name]
     raw["control"] = {"block": dict(TINY_CONTROL)}
     return raw
-
-
-def _digests(folder: Path, metrics: Path) -> dict[str, str]:
-    files = sorted(p for p in folder.rglob("*") if p.is_file()) + [metrics]
-    return {str(p.relative_to(folder.parent)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in files}
 
 
 @pytest.fixture(scope="module")
@@ -90,13 +83,13 @@ def test_artefacts_and_metrics(control_study: tuple[Path, Path]) -> None:
 
 def test_rerun_is_byte_identical(control_study: tuple[Path, Path], tmp_path: Path) -> None:
     params, data = control_study
-    before = _digests(data / "block" / "control", data / "block" / "control_metrics.json")
+    before = output_digests(data / "block" / "control", data / "block" / "control_metrics.json")
     out, metrics = tmp_path / "control", tmp_path / "control_metrics.json"
     result = koop("control", "-s", "block", "--params", params, "--data-dir", data,
                   "--out-dir", out,
                   "--metrics", metrics)
     assert result.exit_code == 0, result.output
-    assert _digests(out, metrics) == before
+    assert output_digests(out, metrics) == before
 
 
 def test_stale_model_refused(control_study: tuple[Path, Path], tmp_path: Path) -> None:

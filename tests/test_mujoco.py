@@ -119,6 +119,15 @@ def test_the_shipped_study_file_validates() -> None:
     assert params.module("peg_mj") == "mujoco" and SCENE.is_file()
 
 
+def _simulate_with(tmp_path: Path, over: dict):
+    """``koop simulate`` of the small MuJoCo study with ``over`` merged into its entry."""
+    raw = small_study()
+    raw["simulate"]["peg_mj"].update(over)
+    params = write_params(tmp_path / "params.yaml", raw)
+    return koop("simulate", "--system", "peg_mj", "--params", params, "--data-dir",
+                tmp_path / "data")
+
+
 @pytest.mark.parametrize(("over", "needle"), [
     ({"state_names": ["x"]}, "state_names and state_units need 6 entries"),
     ({"qpos_low": [0.0]}, "qpos_low and qpos_high need one bound per state_qpos index"),
@@ -127,11 +136,7 @@ def test_the_shipped_study_file_validates() -> None:
      "excitation.u_max has 2 bound(s) for 1 actuator(s) ['fx']"),
 ])
 def test_bad_scene_params_exit_2(tmp_path: Path, over: dict, needle: str) -> None:
-    raw = small_study()
-    raw["simulate"]["peg_mj"].update(over)
-    params = write_params(tmp_path / "params.yaml", raw)
-    result = koop("simulate", "--system", "peg_mj", "--params", params, "--data-dir",
-                  tmp_path / "data")
+    result = _simulate_with(tmp_path, over)
     assert result.exit_code == 2, result.output
     assert needle in result.stderr, result.stderr
 
@@ -146,11 +151,7 @@ def test_bad_scene_params_exit_2(tmp_path: Path, over: dict, needle: str) -> Non
 ])
 def test_scene_mismatches_exit_2_and_write_nothing(tmp_path: Path, over: dict,
                                                    needle: str) -> None:
-    raw = small_study()
-    raw["simulate"]["peg_mj"].update(over)
-    params = write_params(tmp_path / "params.yaml", raw)
-    result = koop("simulate", "--system", "peg_mj", "--params", params, "--data-dir",
-                  tmp_path / "data")
+    result = _simulate_with(tmp_path, over)
     assert result.exit_code == 2, result.output
     errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and needle in errors[0], result.stderr

@@ -4,13 +4,12 @@ bound beyond what the models learned, a model without B)."""
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import koop, write_params
+from tests.conftest import koop, output_digests, write_params
 
 TINY_PEG_CONTROL = {
     "task": "peg",
@@ -39,12 +38,6 @@ def _raw() -> dict:
         "train": {"peg": {"stride": 5, "freeze": {}, "dmd": {}}},
         "control": {"peg": dict(TINY_PEG_CONTROL)},
     }
-
-
-def _digests(folder: Path, metrics: Path) -> dict[str, str]:
-    files = sorted(p for p in folder.rglob("*") if p.is_file()) + [metrics]
-    return {str(p.relative_to(folder.parent)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in files}
 
 
 @pytest.fixture(scope="module")
@@ -81,12 +74,12 @@ def test_every_controller_runs_the_same_tasks(peg_study: tuple[Path, Path]) -> N
 
 def test_control_bytes_repeat(peg_study: tuple[Path, Path], tmp_path: Path) -> None:
     params, data = peg_study
-    before = _digests(data / "peg" / "control", data / "peg" / "control_metrics.json")
+    before = output_digests(data / "peg" / "control", data / "peg" / "control_metrics.json")
     out, metrics = tmp_path / "control", tmp_path / "control_metrics.json"
     result = koop("control", "--system", "peg", "--params", params, "--data-dir", data,
                   "--out-dir", out, "--metrics", metrics)
     assert result.exit_code == 0, result.output
-    again = _digests(out, metrics)
+    again = output_digests(out, metrics)
     assert list(before.values()) == list(again.values())
 
 

@@ -8,7 +8,7 @@ from koopcli.metrics_schema import TO_END, Metrics, Relifted
 from koopcli.models import MODELS, bilinear_name
 from koopcli.report.document import Document
 from koopcli.report.measured import interval_cell
-from koopcli.report.summary import interval_text, oriented, verdict_text
+from koopcli.report.summary import difference_cells
 
 DMD = "dmd"
 """The linear yardstick on [x, 1] that every lifted model with inputs is held against."""
@@ -29,11 +29,6 @@ def _relift_cell(r: Relifted | None) -> str:
     return f"{r.mean:.3g} [{r.ci_low:.3g}, {r.ci_high:.3g}]"
 
 
-def _pair(records: list, a: str, b: str) -> tuple[str, str]:
-    d = oriented(records, a, b)
-    return ("n/a", "not compared") if d is None else (interval_text(d), verdict_text(d))
-
-
 def _best(summary: Metrics, names: list[str]) -> str | None:
     scored = [(summary.models[n].pose_nrmse[TO_END].mean, n) for n in names
               if summary.models[n].pose_nrmse[TO_END].mean is not None]
@@ -50,11 +45,11 @@ def bilinear_lines(summary: Metrics) -> list[str]:
     records = summary.comparisons[TO_END]
     lines = []
     if best_bl is not None and DMD in summary.models:
-        diff, verdict = _pair(records, best_bl, DMD)
+        diff, verdict = difference_cells(records, best_bl, DMD)
         lines.append(f"{summary.entry}: the best bilinear model {best_bl} against DMDc (dmd): "
                      f"{best_bl} - dmd = {diff}; {verdict}.")
     if best_bl is not None and best_lin is not None:
-        diff, verdict = _pair(records, best_bl, best_lin)
+        diff, verdict = difference_cells(records, best_bl, best_lin)
         lines.append(f"{summary.entry}: the best bilinear model {best_bl} against the best "
                      f"linear-B model {best_lin}: {best_bl} - {best_lin} = {diff}; {verdict}.")
     return lines
@@ -68,8 +63,8 @@ def bilinear_rows(summary: Metrics) -> tuple[list[str], list[list[object]]]:
             base, interval_cell(summary.models[base].pose_nrmse[TO_END]),
             _relift_cell(summary.relifted.get(base)),
             bl, interval_cell(summary.models[bl].pose_nrmse[TO_END]),
-            *_pair(records, bl, base),
-            *(_pair(records, bl, DMD) if DMD in summary.models and bl != f"{DMD}_bl"
+            *difference_cells(records, bl, base),
+            *(difference_cells(records, bl, DMD) if DMD in summary.models and bl != f"{DMD}_bl"
               else ("", "")),
         ])
     header = ["linear B", "from rest to end", "re-lifted (diagnostic)", "bilinear",

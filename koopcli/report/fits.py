@@ -24,7 +24,7 @@ from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
 from koopcli.report.measured import interval_cell, steps
-from koopcli.report.summary import interval_text, oriented, verdict_text
+from koopcli.report.summary import difference_cells
 
 
 def refinements(names: list[str]) -> list[tuple[str, str]]:
@@ -34,13 +34,6 @@ def refinements(names: list[str]) -> list[tuple[str, str]]:
     return [(MODELS[m].refines, m) for m in names  # type: ignore[misc]
             if m in MODELS and MODELS[m].refines is not None and MODELS[m].refines in names
             and m == multistep_name(MODELS[m].refines)]
-
-
-def _diff_cell(records: list, refined: str, base: str) -> tuple[str, str]:
-    d = oriented(records, refined, base)
-    if d is None:
-        return "n/a", "not compared"
-    return interval_text(d), verdict_text(d)
 
 
 def multistep_rows(summary: Metrics) -> tuple[list[str], list[list[object]]]:
@@ -54,11 +47,11 @@ def multistep_rows(summary: Metrics) -> tuple[list[str], list[list[object]]]:
         row: list[object] = [base, refined,
                              interval_cell(summary.models[base].pose_nrmse[TO_END]),
                              interval_cell(summary.models[refined].pose_nrmse[TO_END]),
-                             *_diff_cell(summary.comparisons[TO_END], refined, base)]
+                             *difference_cells(summary.comparisons[TO_END], refined, base)]
         if last is not None:
             row += [interval_cell(ms.models[base].pose_nrmse[last]),
                     interval_cell(ms.models[refined].pose_nrmse[last]),
-                    *_diff_cell(ms.comparisons[last], refined, base)]
+                    *difference_cells(ms.comparisons[last], refined, base)]
         rows.append(row)
     header = ["one-step", "multi-step", "from rest to end: one-step",
               "multi-step", "multi-step - one-step", "verdict"]

@@ -58,6 +58,13 @@ def interval_text(d: PairedDifference) -> str:
     return f"{_num(d.mean)} [{_num(d.t_low)}, {_num(d.t_high)}]"
 
 
+def difference_cells(records: list[Comparison], a: str, b: str) -> tuple[str, str]:
+    """The table cells of ``a - b``: its interval and its verdict (``"n/a"``, ``"not
+    compared"`` when the records hold no such pair)."""
+    d = oriented(records, a, b)
+    return ("n/a", "not compared") if d is None else (interval_text(d), verdict_text(d))
+
+
 def verdict_text(d: PairedDifference) -> str:
     """``a < b`` / ``a > b`` when separated after Holm, else why not; with the seed note
     where the seeds were not sampled."""
