@@ -9,6 +9,11 @@ cached ``dvc repro`` (nothing to run), the cheapest stage alone (``koop train --
 it blocked (``sys.modules`` entry ``None``) unless ``--c-parser-only``; all are interleaved
 so that the machine's drift hits each alike. Needs the study's ``dvc.lock`` to match the
 workspace (else ``dvc repro`` would run stages: the script refuses).
+
+Before the table it prints what DVC walks (files and folders under ``data/``, the lock's
+size) and DVC's own part of a stage: ``dvc --version`` (its start-up) and the round-trip
+parse and dump of ``dvc.lock`` that ``dvc repro`` does for every stage it runs, timed in
+this process with the parser DVC uses.
 """
 
 from __future__ import annotations
@@ -34,16 +39,46 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def timed(argv: list[str], env: dict[str, str] | None = None
+def timed(argv: list[str], env: dict[str, str] | None = None, cwd: str | None = None
           ) -> tuple[tuple[float, float], str]:
     """(wall, CPU) seconds of one run, and its output. The CPU time (user + system of the
     command and its children) stays near the idle wall time on a busy machine."""
     cpu = _children_cpu()
     started = time.perf_counter()
-    done = subprocess.run(argv, capture_output=True, text=True, check=False, env=env)
+    done = subprocess.run(argv, capture_output=True, text=True, check=False, env=env,
+                          cwd=cwd)
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed: {done.stderr.strip()[-400:]}")
     return (time.perf_counter() - started, _children_cpu() - cpu), done.stdout + done.stderr
+
+
+def study_shape(data: str = "data", lock: str = "dvc.lock") -> str:
+    """Files and folders under ``data`` and the size of ``lock``, one line."""
+    files = folders = 0
+    for _, dirs, names in os.walk(data):
+        folders += len(dirs)
+        files += len(names)
+    return (f"{data}/: {files} files in {folders} folders; {lock}: "
+            f"{os.path.getsize(lock) / 1000:.0f} kB")
+
+
+def lock_round_trip(lock: str = "dvc.lock", repeat: int = 3) -> tuple[float, float]:
+    """Median seconds (parse, dump) of ``lock`` with DVC's round-trip YAML (what ``dvc
+    repro`` does to it for every stage it runs)."""
+    import io
+
+    from dvc.utils.serialize._yaml import _get_yaml
+
+    text = open(lock, encoding="utf-8").read()
+    parse, dump = [], []
+    for _ in range(repeat):
+        started = time.perf_counter()
+        doc = _get_yaml().load(text)
+        parse.append(time.perf_counter() - started)
+        started = time.perf_counter()
+        _get_yaml().dump(doc, io.StringIO())
+        dump.append(time.perf_counter() - started)
+    return statistics.median(parse), statistics.median(dump)
 
 
 def main() -> None:
@@ -51,6 +86,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--c-parser-only", action="store_true",
                     help="skip the runs with ruamel's C parser blocked")
+    ap.add_argument("--against", metavar="DIR",
+                    help="another up-to-date study (say a clone of an older commit with its "
+                    "outputs checked out): its cached dvc status and repro run in turn with "
+                    "this one's, for a before/after on one machine")
     args = ap.parse_args()
     py = sys.executable
     # the stage's command is `koop ...`: the interpreter's own bin folder first on PATH
@@ -58,14 +97,25 @@ def main() -> None:
     commands = {"dvc status": ["status", "-q"], "cached dvc repro": ["repro"]}
     parsers = [("C parser", WITH_C)] + ([] if args.c_parser_only else
                                         [("pure Python", BLOCKED)])
+    print(study_shape())
+    parse, dump = lock_round_trip(repeat=args.repeat)
+    print(f"dvc.lock round trip (in process, median of {args.repeat}): parse {parse:.2f} s, "
+          f"dump {dump:.2f} s")
     times: dict[tuple[str, str], list[tuple[float, float]]] = {}
     for _ in range(args.repeat):
+        seconds, _ = timed([py, "-c", WITH_C, "--version"], env)
+        times.setdefault(("dvc --version (start-up)", "-"), []).append(seconds)
         for label, dvc_args in commands.items():
             for parser, code in parsers:
                 seconds, out = timed([py, "-c", code, *dvc_args], env)
                 if "Running stage" in out:
                     raise SystemExit("dvc repro ran a stage: bring the study up to date first")
                 times.setdefault((label, parser), []).append(seconds)
+                if args.against and parser == "C parser":
+                    seconds, out = timed([py, "-c", code, *dvc_args], env, cwd=args.against)
+                    if "Running stage" in out:
+                        raise SystemExit(f"dvc repro ran a stage in {args.against}")
+                    times.setdefault((f"{label} in {args.against}", parser), []).append(seconds)
         seconds, _ = timed([py, "-m", "koopcli", "train", "--system", "block", "--model",
                             "freeze"], env)
         times.setdefault(("koop train --system block --model freeze", "-"), []).append(seconds)

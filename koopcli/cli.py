@@ -52,7 +52,7 @@ def _fail(message: str) -> None:
     raise typer.Exit(2)
 
 
-_TEMP_SIBLING = re.compile(r"\.([^/]+)\.(?:tmp|old)-[0-9a-f]{8,32}")
+_TEMP_SIBLING = re.compile(r"\.([^/]+)\.(?:tmp|old)-[0-9a-f]{8,32}(?:\.zip)?")
 
 
 def _os_error_line(exc: OSError) -> str:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import hashlib
+import shutil
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -96,6 +100,34 @@ def output_digests(folder: Path, metrics: Path) -> dict[str, str]:
     files = sorted(p for p in folder.rglob("*") if p.is_file()) + [metrics]
     return {str(p.relative_to(folder.parent)): hashlib.sha256(p.read_bytes()).hexdigest()
             for p in files}
+
+
+@contextmanager
+def unpacked(artefact: Path) -> Iterator[Path]:
+    """Artefact ``artefact`` (packed into one zip by ``koopcli.io.store``) as a group folder
+    to change or damage in place; on leaving, the folder is packed back over the artefact."""
+    from koopcli.io.store import pack
+
+    assert zipfile.is_zipfile(artefact), f"{artefact} is not a packed artefact"
+    folder = artefact.with_name(artefact.name + ".unpacked")
+    with zipfile.ZipFile(artefact) as archive:
+        archive.extractall(folder)
+    try:
+        yield folder
+        pack(folder, artefact)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def as_folder(artefact: Path) -> Path:
+    """Replace packed artefact ``artefact`` by its group folder (what koop wrote before it
+    packed artefacts, and still reads), for tests that change it in place between reads."""
+    folder = artefact.with_name(artefact.name + ".folder")
+    with zipfile.ZipFile(artefact) as archive:
+        archive.extractall(folder)
+    artefact.unlink()
+    folder.rename(artefact)
+    return artefact
 
 
 def koop(*args: str | Path):

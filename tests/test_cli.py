@@ -286,7 +286,10 @@ def test_corrupt_model_attributes_exit_2(tiny_study: Study, tmp_path: Path) -> N
     import zarr
 
     study = copy_study(tiny_study, tmp_path)
-    group = zarr.open_group(str(study.data / "block" / "models" / "poly.zarr"), mode="r+")
+    from .conftest import as_folder
+
+    group = zarr.open_group(str(as_folder(study.data / "block" / "models" / "poly.zarr")),
+                            mode="r+")
     del group.attrs["stride"]
     one_error_line(
         koop("evaluate", *common(study)),
@@ -309,13 +312,15 @@ def test_rbf_set_of_another_model_is_refused(tiny_study: Study, tmp_path: Path) 
 
 
 def tree_digest(path: Path) -> dict[str, str]:
-    """sha256 of every file under ``path``, by relative path."""
-    assert path.is_dir()
-    return {
-        str(f.relative_to(path)): hashlib.sha256(f.read_bytes()).hexdigest()
-        for f in sorted(path.rglob("*"))
-        if f.is_file()
-    }
+    """sha256 of every member of packed artefact ``path`` by name, and of the whole file
+    (so the packing itself must be byte-stable too)."""
+    import zipfile
+
+    assert path.is_file() and zipfile.is_zipfile(path), f"{path} is not a packed artefact"
+    with zipfile.ZipFile(path) as archive:
+        digests = {name: hashlib.sha256(archive.read(name)).hexdigest()
+                   for name in sorted(archive.namelist())}
+    return {**digests, "<packed file>": hashlib.sha256(path.read_bytes()).hexdigest()}
 
 
 def test_stages_write_byte_identical_artefacts(tiny_study: Study, tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ import zarr
 
 from koopcli.io import store
 
-from .conftest import Study, koop, tiny_params_dict, write_params
+from .conftest import Study, koop, tiny_params_dict, unpacked, write_params
 from .test_cli import common, copy_study, one_error_line
 
 
@@ -66,10 +67,12 @@ def study(tiny_study: Study, tmp_path: Path) -> Study:
 
 
 def test_flipped_byte_in_a_trajectory_chunk(study: Study) -> None:
-    chunk = chunk_files(study.data / "block" / "trajectories.zarr" / "train" / "x")[0]
-    raw = bytearray(chunk.read_bytes())
-    raw[len(raw) // 2] ^= 0x10
-    chunk.write_bytes(bytes(raw))
+    # packed again after the flip: the zip's own CRC agrees, zarr's CRC32C must catch it
+    with unpacked(study.data / "block" / "trajectories.zarr") as group:
+        chunk = chunk_files(group / "train" / "x")[0]
+        raw = bytearray(chunk.read_bytes())
+        raw[len(raw) // 2] ^= 0x10
+        chunk.write_bytes(bytes(raw))
     rbf = study.data / "block" / "rbf" / "rbf.zarr"
     before = file_digest(rbf)
     one_error_line(
@@ -80,8 +83,48 @@ def test_flipped_byte_in_a_trajectory_chunk(study: Study) -> None:
     assert file_digest(rbf) == before
 
 
+def test_flipped_byte_in_the_packed_file(study: Study) -> None:
+    # a byte flipped on disk inside a chunk of the zip: its member CRC no longer matches
+    path = study.data / "block" / "trajectories.zarr"
+    with zipfile.ZipFile(path) as archive:
+        info = archive.getinfo("train/x/c.0.0.0")
+    raw = bytearray(path.read_bytes())
+    raw[info.header_offset + 30 + len(info.filename) + info.compress_size // 2] ^= 0x10
+    path.write_bytes(bytes(raw))
+    one_error_line(
+        koop("cluster-rbf", "--model", "rbf", *common(study)),
+        "trajectories.zarr: array 'train/x' has a corrupt chunk",
+        "rerun `koop simulate --system block`",
+    )
+
+
+@pytest.mark.parametrize("keep", [0.0, 0.5, 0.999])
+def test_truncated_packed_artefact(study: Study, keep: float) -> None:
+    # a killed copy: the zip loses its end, where its directory of members is
+    path = study.data / "block" / "models" / "dmd.zarr"
+    raw = path.read_bytes()
+    path.write_bytes(raw[: int(len(raw) * keep)])
+    metrics = study.data / "block" / "metrics.json"
+    before = metrics.read_bytes()
+    one_error_line(
+        koop("evaluate", *common(study)),
+        f"{path}: not a packed zarr artefact (not a readable zip: truncated or overwritten)",
+        "rerun `koop train --system block --model dmd`",
+    )
+    assert metrics.read_bytes() == before
+
+
+def test_artefacts_are_one_file_each(study: Study) -> None:
+    # what DVC hashes and walks per stage (issue 20): one file per artefact
+    block = study.data / "block"
+    for path in (block / "trajectories.zarr", block / "rbf" / "rbf.zarr",
+                 block / "models" / "dmd.zarr", block / "eval.zarr"):
+        assert path.is_file() and zipfile.is_zipfile(path), path
+
+
 def test_missing_trajectory_chunk(study: Study) -> None:
-    chunk_files(study.data / "block" / "trajectories.zarr" / "train" / "x")[0].unlink()
+    with unpacked(study.data / "block" / "trajectories.zarr") as group:
+        chunk_files(group / "train" / "x")[0].unlink()
     one_error_line(
         koop("cluster-rbf", "--model", "rbf", *common(study)),
         "array 'train/x' is missing 1 of 1 chunks",
@@ -90,7 +133,8 @@ def test_missing_trajectory_chunk(study: Study) -> None:
 
 
 def test_missing_chunk_of_a_model(study: Study) -> None:
-    chunk_files(study.data / "block" / "models" / "rbf.zarr" / "member0" / "K")[0].unlink()
+    with unpacked(study.data / "block" / "models" / "rbf.zarr") as group:
+        chunk_files(group / "member0" / "K")[0].unlink()
     metrics = study.data / "block" / "metrics.json"
     before = metrics.read_bytes()
     one_error_line(
@@ -102,15 +146,15 @@ def test_missing_chunk_of_a_model(study: Study) -> None:
 
 
 def test_changed_values_do_not_match_the_digest(study: Study) -> None:
-    array = zarr.open_array(
-        store=str(study.data / "block" / "models" / "dmd.zarr" / "member0" / "K"), mode="r+"
-    )
-    array[0, 0] = float(array[0, 0]) + 1e-9
+    with unpacked(study.data / "block" / "models" / "dmd.zarr") as group:
+        array = zarr.open_array(store=str(group / "member0" / "K"), mode="r+")
+        array[0, 0] = float(array[0, 0]) + 1e-9
     one_error_line(koop("evaluate", *common(study)), "'member0/K' differs from its digest")
 
 
 def test_nan_in_K_is_refused_at_load(study: Study) -> None:
-    poison(study.data / "block" / "models" / "dmd.zarr" / "member0" / "K", np.nan)
+    with unpacked(study.data / "block" / "models" / "dmd.zarr") as group:
+        poison(group / "member0" / "K", np.nan)
     one_error_line(
         koop("evaluate", *common(study)),
         "dmd.zarr: array 'member0/K' holds non-finite values",
@@ -119,7 +163,8 @@ def test_nan_in_K_is_refused_at_load(study: Study) -> None:
 
 
 def test_nan_in_training_trajectories_names_the_array(study: Study) -> None:
-    poison(study.data / "block" / "trajectories.zarr" / "train" / "x", np.nan)
+    with unpacked(study.data / "block" / "trajectories.zarr") as group:
+        poison(group / "train" / "x", np.nan)
     for stage in (["cluster-rbf", "--model", "rbf"], ["train", "--model", "rbf"]):
         one_error_line(
             koop(*stage, *common(study)),
@@ -128,10 +173,10 @@ def test_nan_in_training_trajectories_names_the_array(study: Study) -> None:
 
 
 def test_nan_in_rbf_centres_names_the_array(study: Study) -> None:
-    rbf = study.data / "block" / "rbf" / "rbf.zarr"
-    centres = [p.parent for p in rbf.rglob("zarr.json") if p.parent.name == "centers"]
-    assert centres, "the RBF artefact stores its centres as 'centers'"
-    poison(centres[0], np.inf)
+    with unpacked(study.data / "block" / "rbf" / "rbf.zarr") as group:
+        centres = [p.parent for p in group.rglob("zarr.json") if p.parent.name == "centers"]
+        assert centres, "the RBF artefact stores its centres as 'centers'"
+        poison(centres[0], np.inf)
     one_error_line(koop("train", "--model", "rbf", *common(study)), "holds non-finite values")
 
 
@@ -186,9 +231,10 @@ def test_damaged_metadata_is_one_error_line(study: Study, artefact: str, where: 
     # issue 20: a truncated zarr.json ended `koop evaluate` in a JSONDecodeError traceback
     folder, command, remake, files = METADATA[artefact]
     path = study.data / "block" / folder
-    meta = path / files[where]
-    assert meta.is_file(), f"the {artefact} artefact has no {files[where]}"
-    meta.write_bytes(DAMAGES[damage](meta.read_bytes()))
+    with unpacked(path) as group:
+        meta = group / files[where]
+        assert meta.is_file(), f"the {artefact} artefact has no {files[where]}"
+        meta.write_bytes(DAMAGES[damage](meta.read_bytes()))
     metrics = study.data / "block" / "metrics.json"
     before = metrics.read_bytes()
     one_error_line(
@@ -206,7 +252,8 @@ def test_damaged_evaluation_metadata_names_it_and_its_command(study: Study, name
     from koopcli.io.artefacts import read_eval
 
     path = study.data / "block" / "eval.zarr"
-    (path / name).write_bytes(DAMAGES[damage]((path / name).read_bytes()))
+    with unpacked(path) as group:
+        (group / name).write_bytes(DAMAGES[damage]((group / name).read_bytes()))
     with pytest.raises(store.ArtefactError) as caught:
         read_eval(path, "block")
     message = str(caught.value)
@@ -225,7 +272,8 @@ def test_damaged_evaluation_metadata_names_it_and_its_command(study: Study, name
 def test_every_metadata_fault_is_named(tmp_path: Path, raw: bytes, fault: str) -> None:
     path = tmp_path / "m.zarr"
     store.write_group(path, "model", {"member0": {"K": np.eye(2)}}, {})
-    (path / "member0" / "K" / "zarr.json").write_bytes(raw)
+    with unpacked(path) as group:
+        (group / "member0" / "K" / "zarr.json").write_bytes(raw)
     with pytest.raises(store.ArtefactError, match="metadata file 'member0/K/zarr.json' "
                        + re.escape(fault)):
         store.open_group(path, "model", "`make it`")
@@ -329,6 +377,8 @@ def test_os_errors_outside_writes_name_the_artefact_not_its_temp_sibling() -> No
 
     exc = OSError(errno.EIO, "Input/output error", "data/peg/.rbf.zarr.tmp-0123abcd/zarr.json")
     assert _os_error_line(exc) == "data/peg/rbf.zarr: Input/output error"
+    packing = OSError(errno.EIO, "Input/output error", "data/peg/.rbf.zarr.tmp-0123abcd.zip")
+    assert _os_error_line(packing) == "data/peg/rbf.zarr: Input/output error"
     assert "is a directory" in _os_error_line(IsADirectoryError(errno.EISDIR, "x", "a/b"))
 
 

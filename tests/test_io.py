@@ -17,6 +17,8 @@ from koopcli.models import LinearKoopman
 from koopcli.observables import state_lift
 from koopcli.observables.rbf import RbfLift, StateScaling
 
+from .conftest import as_folder
+
 
 def write_small(path: Path, value: float = 1.0) -> None:
     t = np.arange(5) * 0.1
@@ -81,9 +83,11 @@ def test_missing_artefact_names_path_and_stage(tmp_path: Path) -> None:
 
 
 def test_wrong_kind_schema_and_shape_are_reported(tmp_path: Path) -> None:
+    # a group folder (what koop wrote before artefacts were packed) is read with the same
+    # checks; changed in place here between reads
     path = tmp_path / "trajectories.zarr"
     write_small(path)
-    group = zarr.open_group(str(path), mode="r+")
+    group = zarr.open_group(str(as_folder(path)), mode="r+")
     group.attrs["schema_version"] = 99
     with pytest.raises(ArtefactError, match="schema_version 99"):
         read_trajectories(path, "block")
@@ -223,7 +227,7 @@ def test_model_artefact_checks(tmp_path: Path) -> None:
     assert len(a.read_model(path, "block", "dmd").members) == 1
     with pytest.raises(ArtefactError, match="holds model 'dmd', not 'poly'"):
         a.read_model(path, "block", "poly")
-    group = zarr.open_group(str(path), mode="r+")
+    group = zarr.open_group(str(as_folder(path)), mode="r+")
     group.attrs["members"] = [{"kind": "gaussian_process"}]
     with pytest.raises(ArtefactError, match="unknown model kind 'gaussian_process'"):
         a.read_model(path, "block", "dmd")
@@ -263,3 +267,57 @@ def test_trajectories_keep_nan_labels_and_read_lazily(tmp_path: Path) -> None:
     assert np.array_equal(lazy.train.per_sample["contact"][...], split.per_sample["contact"])
     with pytest.raises(ArtefactError, match="wrong_entry|holds study entry"):
         read_trajectories(path, "wrong_entry", lazy=True)
+
+
+# --- packed artefacts: one zip file each ---------------------------------------------
+
+
+def test_packed_artefact_is_one_byte_stable_file(tmp_path: Path, monkeypatch) -> None:
+    import os
+    import zipfile
+
+    tree = {"member0": {"K": np.eye(3), "lift": {"c": np.arange(4.0)}}, "x": np.ones((2, 5))}
+    first, second = tmp_path / "a.zarr", tmp_path / "b.zarr"
+    store.write_group(first, "model", tree, {"entry": "block"})
+    real_pack = store.pack
+
+    def years_later(folder: Path, target: Path) -> None:  # other file times, other modes
+        for file in folder.rglob("*"):
+            os.utime(file, (1e9, 1e9))
+            if file.is_file():
+                file.chmod(0o600)
+        real_pack(folder, target)
+
+    monkeypatch.setattr(store, "pack", years_later)
+    store.write_group(second, "model", tree, {"entry": "block"})
+    assert first.is_file() and first.read_bytes() == second.read_bytes()
+    with zipfile.ZipFile(first) as archive:
+        names = archive.namelist()
+        assert names == sorted(names) and "zarr.json" in names
+        assert {info.date_time for info in archive.infolist()} == {store.PACKED_TIME}
+    art = store.open_group(first, "model", "`make it`")
+    assert np.array_equal(art.array("member0/K"), np.eye(3))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.zarr", "b.zarr"]
+
+
+def test_arrays_whose_names_share_a_prefix_are_read_apart(tmp_path: Path) -> None:
+    # zarr's ZipStore listed train/task_end's chunks as train/t's (PackedStore mends it)
+    path = tmp_path / "t.zarr"
+    store.write_group(path, "trajectories",
+                      {"train": {"t": np.arange(3.0), "task_end": np.arange(5)}}, {})
+    art = store.open_group(path, "trajectories", "`make it`")
+    assert np.array_equal(art.array("train/t"), np.arange(3.0))
+    assert np.array_equal(art.array("train/task_end"), np.arange(5))
+
+
+def test_rewriting_a_folder_artefact_packs_it(tmp_path: Path) -> None:
+    # an artefact koop wrote before packing (a group folder) is read, and replaced whole
+    path = tmp_path / "m.zarr"
+    store.write_group(path, "model", {"K": np.eye(2)}, {})
+    as_folder(path)
+    assert path.is_dir()
+    assert np.array_equal(store.open_group(path, "model", "x").array("K"), np.eye(2))
+    store.write_group(path, "model", {"K": 2 * np.eye(2)}, {})
+    assert path.is_file()
+    assert np.array_equal(store.open_group(path, "model", "x").array("K"), 2 * np.eye(2))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.zarr"]

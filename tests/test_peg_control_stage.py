@@ -59,7 +59,7 @@ def test_every_controller_runs_the_same_tasks(peg_study: tuple[Path, Path]) -> N
     m = json.loads((data / "peg" / "control_metrics.json").read_text())
     assert m["order"] == ["passive", "pd", "koopman_mpc_dmd", "mppi"]
     for name in m["order"]:
-        assert (data / "peg" / "control" / f"{name}.zarr").is_dir()
+        assert (data / "peg" / "control" / f"{name}.zarr").is_file()
         tasks = [t["task"] for t in m["controllers"][name]["per_task"]]
         assert tasks == ([0, 1] if name == "mppi" else [0, 1, 2])
         s = m["controllers"][name]["subsets"]["all"]

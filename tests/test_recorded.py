@@ -107,9 +107,12 @@ def one_error(result, *needles: str) -> str:
 
 
 def digest_of(folder: Path) -> str:
-    """All bytes of a zarr store, in file order (what DVC hashes)."""
+    """All bytes of an artefact, a packed one's file or a folder's files in order (what
+    DVC hashes)."""
     import hashlib
 
+    if folder.is_file():
+        return hashlib.sha256(folder.read_bytes()).hexdigest()
     h = hashlib.sha256()
     for p in sorted(folder.rglob("*")):
         if p.is_file():

@@ -75,9 +75,9 @@ def reference(params_path: Path, entry: str) -> dict[str, dict[str, Any]]:
 
 
 def array_digests(path: Path) -> dict[str, str]:
-    import zarr
+    from koopcli.io.store import open_group
 
-    group = zarr.open_group(store=str(path), mode="r")
+    group = open_group(path, "trajectories", "`koop simulate`").group
     return {f"{s}/{n}": group[s][n].attrs["digest"] for s in ("train", "val")
             for n in group[s].array_keys()}
 
@@ -223,8 +223,11 @@ def test_lazy_read_checks_digests(tmp_path: Path) -> None:
     params = block_params(tmp_path)
     out = tmp_path / "trajectories.zarr"
     simulate.run(load_params(params), "block", out, drops_per_chunk=4)
-    x = zarr.open_array(store=str(out / "train" / "x"), mode="r+")
-    x[0, 0, 0] = 123.0
+    from .conftest import unpacked
+
+    with unpacked(out) as group:
+        x = zarr.open_array(store=str(group / "train" / "x"), mode="r+")
+        x[0, 0, 0] = 123.0
     from koopcli.errors import ArtefactError
 
     with pytest.raises(ArtefactError, match="digest|checksum|corrupt"):

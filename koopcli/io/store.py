@@ -7,14 +7,20 @@ Writing:
 - Only one process writes an output at a time: ``output_lock`` holds an ``flock`` on a
   hidden lock file beside it. The holder removes what killed runs of the same output left
   behind (``.<name>.tmp-*``, ``.<name>.old-*``).
-- Arrays are chunked along their first axis into pieces of about ``CHUNK_BYTES``, so a
-  trajectory set stays a handful of files for DVC. Each chunk carries a CRC32C checksum,
-  and each array records its shape, dtype, a BLAKE2b digest of its bytes and whether it
-  is finite.
+- Arrays are chunked along their first axis into pieces of about ``CHUNK_BYTES``. Each
+  chunk carries a CRC32C checksum, and each array records its shape, dtype, a BLAKE2b
+  digest of its bytes and whether it is finite.
 - Arrays can be written piece by piece (``GroupWriter.write``, or ``write_region`` from
   another process), so a writer holds one chunk in memory, not the whole artefact.
+- A sealed artefact is packed into one file, a zip of the group's files (``pack``: members
+  sorted, one fixed time stamp, stored as they are since zarr compressed the chunks), and
+  that file is renamed into place. One file, not a folder of hundreds, is what DVC hashes
+  and walks for each stage that lists the artefact (benchmarks/README.md), and the same
+  arrays give the same bytes.
 
-Reading (``open_group`` / ``Artefact``):
+Reading (``open_group`` / ``Artefact``): a packed artefact (a zip) or a group folder.
+- A file that is not a readable zip (truncated, overwritten) is an ``ArtefactError`` that
+  names it and the command that remakes it.
 - A ``zarr.json`` anywhere in the artefact (the root group, a subgroup, an array) that is
   empty, truncated or not a zarr v3 JSON document is an ``ArtefactError`` that names the
   file and the command that remakes it, before zarr parses any of them.
@@ -36,7 +42,8 @@ import math
 import os
 import shutil
 import uuid
-from collections.abc import Iterator, Mapping
+import zipfile
+from collections.abc import AsyncIterator, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -44,6 +51,7 @@ from typing import Any
 import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec, ZstdCodec
+from zarr.storage import ZipStore
 
 from koopcli import __version__
 from koopcli.errors import ArtefactError
@@ -316,6 +324,25 @@ class GroupWriter:
         })
 
 
+PACKED_TIME = (1980, 1, 1, 0, 0, 0)
+"""The time stamp of every member of a packed artefact (the zip format's earliest)."""
+
+
+def pack(folder: Path, target: Path) -> None:
+    """Zip every file under group ``folder`` into ``target``, byte-stably: members sorted by
+    their relative path, one time stamp and mode, stored uncompressed (each member is one
+    zarr chunk, already compressed, or a small ``zarr.json``)."""
+    files = sorted((p.relative_to(folder).as_posix(), p) for p in folder.rglob("*")
+                   if p.is_file())
+    with zipfile.ZipFile(target, "w", compression=zipfile.ZIP_STORED,
+                         allowZip64=True) as archive:
+        for name, file in files:
+            info = zipfile.ZipInfo(name, date_time=PACKED_TIME)
+            info.external_attr = 0o644 << 16
+            info.compress_type = zipfile.ZIP_STORED
+            archive.writestr(info, file.read_bytes())
+
+
 def _swap(tmp: Path, path: Path, tag: str) -> None:
     if not path.exists():
         os.replace(tmp, path)
@@ -340,17 +367,20 @@ def open_writer(path: str | Path, kind: str) -> Iterator[GroupWriter]:
     path = Path(path)
     tag = uuid.uuid4().hex[:8]
     tmp = path.with_name(f".{path.name}.tmp-{tag}")
+    packed = path.with_name(f".{path.name}.tmp-{tag}.zip")
     with output_lock(path):
         try:
             writer = GroupWriter(path, tmp, kind)
             yield writer
             writer._seal()
-            _swap(tmp, path, tag)
+            pack(tmp, packed)
+            _swap(packed, path, tag)
         except OSError as exc:
             raise write_error(path, exc) from None
         finally:
             if tmp.exists():
                 shutil.rmtree(tmp, ignore_errors=True)
+            packed.unlink(missing_ok=True)
 
 
 def write_group(
@@ -543,12 +573,15 @@ METADATA = "zarr.json"
 NODE_TYPES = ("group", "array")
 
 
-def _metadata_fault(meta: Path) -> str | None:
-    """What is wrong with zarr v3 metadata file ``meta``, or ``None`` if it is sound."""
+def _metadata_fault(read: Any) -> str | None:
+    """What is wrong with zarr v3 metadata whose bytes ``read()`` returns, or ``None`` if it
+    is sound."""
     try:
-        raw = meta.read_bytes()
+        raw = read()
     except OSError as exc:
         return f"cannot be read ({exc.strerror or type(exc).__name__})"
+    except zipfile.BadZipFile as exc:
+        return f"cannot be read ({exc})"
     if not raw.strip():
         return "is empty"
     try:
@@ -565,38 +598,85 @@ def _metadata_fault(meta: Path) -> str | None:
     return None
 
 
-def check_metadata(path: Path, made_by: str) -> None:
-    """Every ``zarr.json`` under artefact ``path`` (root, subgroups, arrays) is a zarr v3
-    JSON object, or an ``ArtefactError`` names the first bad one and ``made_by``.
+def _metadata_files(path: Path, archive: zipfile.ZipFile | None) -> list[tuple[str, Any]]:
+    """(relative name, reader of its bytes) of every ``zarr.json`` of artefact ``path``, a
+    packed one (``archive``) or a group folder, sorted by name."""
+    if archive is not None:
+        return [(name, lambda name=name: archive.read(name)) for name in
+                sorted(archive.namelist()) if name.rpartition("/")[2] == METADATA]
+    return [(meta.relative_to(path).as_posix(), meta.read_bytes)
+            for meta in sorted(path.rglob(METADATA))]
+
+
+def check_metadata(path: Path, made_by: str, archive: zipfile.ZipFile | None = None) -> None:
+    """Every ``zarr.json`` of artefact ``path`` (root, subgroups, arrays; in ``archive`` if
+    it is packed) is a zarr v3 JSON object, or an ``ArtefactError`` names the first bad one
+    and ``made_by``.
 
     zarr parses a node's metadata only when it is opened, deep inside a read and with
     ``JSONDecodeError``s of its own; reading every one first makes a damaged file anywhere
     one error line, whichever reader meets it.
     """
-    for meta in sorted(path.rglob(METADATA)):
-        fault = _metadata_fault(meta)
+    files = _metadata_files(path, archive)
+    if METADATA not in {name for name, _ in files}:
+        raise ArtefactError(f"{path}: not a zarr group (no {METADATA}); rerun {made_by}")
+    for where, read in files:
+        fault = _metadata_fault(read)
         if fault is not None:
-            where = meta.relative_to(path).as_posix()
             raise ArtefactError(f"{path}: metadata file {where!r} {fault}; rerun {made_by} "
                                 "to remake it")
 
 
+class PackedStore(ZipStore):
+    """zarr's read-only ``ZipStore`` with prefixes matched at path boundaries.
+
+    zarr 3.1 counts an array's stored chunks by listing the keys that start with the
+    array's path (``train/t``), and ``ZipStore`` matches that as a string, so the chunks of
+    a sibling (``train/task_end/c.0``) were counted too and the count failed; a folder
+    store lists the folder ``train/t/`` only.
+    """
+
+    async def list_prefix(self, prefix: str) -> AsyncIterator[str]:
+        if not prefix or prefix.endswith("/"):
+            async for key in super().list_prefix(prefix):
+                yield key
+            return
+        async for key in super().list_prefix(prefix):
+            if key == prefix or key.startswith(f"{prefix}/"):
+                yield key
+
+
+def _packed_store(path: Path, made_by: str) -> PackedStore:
+    """The read-only zarr store of packed artefact ``path``, its metadata checked."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            check_metadata(path, made_by, archive)
+    except zipfile.BadZipFile:
+        raise ArtefactError(f"{path}: not a packed zarr artefact (not a readable zip: "
+                            f"truncated or overwritten); rerun {made_by}") from None
+    return PackedStore(path, mode="r")
+
+
 def open_group(path: str | Path, kind: str, made_by: str) -> Artefact:
-    """Open an artefact written by ``write_group``, checking it exists, every metadata file
-    parses, its kind and schema.
+    """Open an artefact written by ``write_group`` (packed, or a group folder), checking it
+    exists, every metadata file parses, its kind and schema.
 
     ``made_by`` names the command that makes it, for the error message.
     """
     path = Path(path)
     if not path.exists():
         raise ArtefactError(f"{path}: not found; run {made_by} first")
-    if not path.is_dir():
-        raise ArtefactError(f"{path}: is a file, not a zarr group; rerun {made_by}")
-    if not (path / METADATA).is_file():
-        raise ArtefactError(f"{path}: not a zarr group (no {METADATA}); rerun {made_by}")
-    check_metadata(path, made_by)
     try:
-        group = zarr.open_group(store=str(path), mode="r")
+        if path.is_dir():
+            check_metadata(path, made_by)
+            group = zarr.open_group(store=str(path), mode="r")
+        else:
+            group = zarr.open_group(store=_packed_store(path, made_by), mode="r")
+    except ArtefactError:
+        raise
+    except OSError as exc:
+        raise ArtefactError(f"{path}: cannot be read ({exc.strerror or type(exc).__name__}); "
+                            f"rerun {made_by}") from None
     except Exception as exc:  # noqa: BLE001 - zarr raises several types for bad stores
         raise ArtefactError(
             f"{path}: not a readable zarr group ({type(exc).__name__}); rerun {made_by}"

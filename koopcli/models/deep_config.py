@@ -52,7 +52,8 @@ class DeepKoopmanConfig(ModelConfig):
         8192, gt=0, description="windows of k+1 samples drawn (with replacement) per epoch"
     )
     max_epochs: int = Field(
-        100, gt=0, description="epoch budget (200 observables: ~1.3 s/epoch on 2 CPU cores)"
+        100, gt=0, description="cap on the epochs; early stopping (patience) ends a fit "
+        "before it as a rule"
     )
     patience: int = Field(
         5, ge=1, description="stop after this many epochs without a better watched score "

@@ -159,7 +159,11 @@ def fit_deep_koopman(
             def monitor(trained: DeepKoopmanNet) -> float:
                 # the validation rollouts of what would be exported now, refitted on a
                 # fixed subset of the training pairs (the export refits on all of them)
-                model, _ = export_model(trained, monitor_set, scaling, rbf, cfg)
+                # (a lift that cannot be refitted, e.g. non-finite, is no better epoch)
+                try:
+                    model, _ = export_model(trained, monitor_set, scaling, rbf, cfg)
+                except (np.linalg.LinAlgError, ValueError):
+                    return math.inf
                 return val_rollout_nrmse(model, parts.val_trajectories(), scaling.std)
 
         trainer = Trainer(cfg, net, weights, family, context.seed,
