@@ -482,3 +482,25 @@ def test_the_eq4_monitor_and_a_fit_without_refit_watch_the_validation_loss(block
         assert fit.info["monitor"] == "eq4"
         assert all(math.isnan(v) for v in fit.history["val_refit_nrmse"])
         assert fit.info["best_epoch"] == int(np.argmin(fit.history["val_loss"])) + 1
+
+
+def test_an_epoch_whose_lift_cannot_be_refitted_is_no_better_epoch(block_data, monkeypatch):
+    """A lift the monitor's refit fails on (non-finite, singular) scores inf, not a crash;
+    the fit goes on and keeps the best epoch that could be refitted."""
+    from koopcli.models import deep_fit
+
+    real_export = deep_fit.export_model
+    calls = {"n": 0}
+
+    def fails_on_the_second(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise np.linalg.LinAlgError("SVD did not converge")
+        return real_export(*args, **kwargs)
+
+    monkeypatch.setattr(deep_fit, "export_model", fails_on_the_second)
+    cfg = DknConfig(**{**TINY, "max_epochs": 3, "refit": True, "patience": 5})
+    fit = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=3))
+    scores = fit.history["val_refit_nrmse"]
+    assert scores[1] == math.inf and all(math.isfinite(v) for v in (scores[0], scores[2]))
+    assert fit.info["best_epoch"] in (1, 3)
