@@ -245,14 +245,19 @@ def _array_source(here: Path, fmt: str, x: np.ndarray, u: np.ndarray, t: np.ndar
     if fmt == "npz":
         np.savez(here / "rec.npz", time=t, x=x, u=u[..., None], **meta)
         return "rec.npz"
-    if fmt == "zarr":
+    if fmt in ("zarr", "zarr_zip"):
         import zarr
 
-        group = zarr.open_group(str(here / "rec.zarr"), mode="w", zarr_format=3)
+        folder = here / ("rec.zarr" if fmt == "zarr" else "rec_folder.zarr")
+        group = zarr.open_group(str(folder), mode="w", zarr_format=3)
         group.create_array("time", data=t)
         group.create_array("x", data=x, chunks=(5, x.shape[1], 2))
         group.create_array("u", data=u[..., None], chunks=(5, u.shape[1], 1))
         group.attrs.update({k: v.tolist() for k, v in meta.items()})
+        if fmt == "zarr_zip":  # the same store zipped into one file, as koop packs its own
+            from koopcli.io.store import pack
+
+            pack(folder, here / "rec.zarr")
         return "rec.zarr"
     h5py = pytest.importorskip("h5py")
     with h5py.File(here / "rec.h5", "w") as f:
@@ -262,7 +267,7 @@ def _array_source(here: Path, fmt: str, x: np.ndarray, u: np.ndarray, t: np.ndar
     return "rec.h5"
 
 
-@pytest.mark.parametrize("fmt", ["npz", "zarr", "hdf5"])
+@pytest.mark.parametrize("fmt", ["npz", "zarr", "zarr_zip", "hdf5"])
 def test_array_files_import_as_the_csv_folder_does(here: Path, fmt: str) -> None:
     x, u = write_csv_folder(here / "csv")
     params = write_params(here / "csv.yaml", params_dict(entry_block("csv")))

@@ -209,7 +209,13 @@ class ArrayFile(Source):
             import zarr
 
             try:
-                group = zarr.open_group(store=str(self.path), mode="r")
+                if self.path.is_file():  # a zarr store zipped, as koop packs its artefacts
+                    from koopcli.io.store import PackedStore
+
+                    store: Any = PackedStore(self.path, mode="r")
+                else:
+                    store = str(self.path)
+                group = zarr.open_group(store=store, mode="r")
             except Exception as exc:  # noqa: BLE001 - zarr raises several types
                 raise RecordedDataError(
                     f"{self.path}: not a readable zarr group ({type(exc).__name__})") from None
