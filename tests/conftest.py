@@ -102,6 +102,16 @@ def output_digests(folder: Path, metrics: Path) -> dict[str, str]:
             for p in files}
 
 
+def file_digest(path: Path) -> str:
+    """One hash over every file under ``path`` (a zarr group) or of ``path`` itself."""
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    h = hashlib.sha256()
+    for f in files:
+        h.update(str(f.relative_to(path.parent)).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 @contextmanager
 def unpacked(artefact: Path) -> Iterator[Path]:
     """Artefact ``artefact`` (packed into one zip by ``koopcli.io.store``) as a group folder

@@ -8,7 +8,6 @@ a copy of the tiny block study.
 from __future__ import annotations
 
 import errno
-import hashlib
 import os
 import re
 import signal
@@ -24,23 +23,13 @@ import zarr
 
 from koopcli.io import store
 
-from .conftest import Study, koop, tiny_params_dict, unpacked, write_params
+from .conftest import Study, file_digest, koop, tiny_params_dict, unpacked, write_params
 from .test_cli import common, copy_study, one_error_line
 
 
 def chunk_files(array_dir: Path) -> list[Path]:
     """The chunk files of one zarr v3 array (flat keys ``c.0.0``), in a stable order."""
     return sorted(p for p in array_dir.iterdir() if p.is_file() and p.name.startswith("c."))
-
-
-def file_digest(path: Path) -> str:
-    """One hash over every file under ``path`` (a zarr group) or of ``path`` itself."""
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    h = hashlib.sha256()
-    for f in files:
-        h.update(str(f.relative_to(path.parent)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
 
 
 def hidden_leftovers(folder: Path) -> list[str]:

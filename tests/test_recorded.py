@@ -25,7 +25,7 @@ from koopcli.systems import MODULES, RECORDED, SYSTEMS
 from koopcli.systems.recorded import Recorded, RecordedConfig
 from koopcli.systems.recorded.sources import Raw, RecordedDataError, clean
 
-from .conftest import koop, write_params
+from .conftest import file_digest, koop, write_params
 
 ROOT = Path(__file__).resolve().parents[1]
 DT = 0.01
@@ -104,20 +104,6 @@ def one_error(result, *needles: str) -> str:
     for needle in needles:
         assert needle in errors[0], (needle, errors[0])
     return errors[0]
-
-
-def digest_of(folder: Path) -> str:
-    """All bytes of an artefact, a packed one's file or a folder's files in order (what
-    DVC hashes)."""
-    import hashlib
-
-    if folder.is_file():
-        return hashlib.sha256(folder.read_bytes()).hexdigest()
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        if p.is_file():
-            h.update(p.relative_to(folder).as_posix().encode() + p.read_bytes())
-    return h.hexdigest()
 
 
 # --- the registry and the params ---------------------------------------------------------
@@ -206,12 +192,12 @@ def test_a_renamed_source_gives_the_same_bytes_a_changed_one_is_stale(here: Path
     params = write_params(here / "params.yaml", params_dict(entry_block("csv")))
     assert simulate(params).exit_code == 0
     store = here / "data" / "osc" / "trajectories.zarr"
-    before = digest_of(store)
+    before = file_digest(store)
     (here / "csv").rename(here / "moved")
     (here / "moved" / "notes.txt").write_text("not read, not part of the source\n")
     params = write_params(here / "params.yaml", params_dict(entry_block("moved")))
     assert simulate(params).exit_code == 0
-    assert digest_of(store) == before
+    assert file_digest(store) == before
     common = ["--system", "osc", "--params", params, "--data-dir", "data"]
     assert koop("train", *common, "--model", "dmd").exit_code == 0
     # new bytes in one file: every later stage refuses the old import
@@ -220,7 +206,7 @@ def test_a_renamed_source_gives_the_same_bytes_a_changed_one_is_stale(here: Path
     one_error(koop("train", *common, "--model", "dmd"), "stale",
               "koop simulate --system osc")
     assert simulate(params).exit_code == 0
-    assert digest_of(store) != before
+    assert file_digest(store) != before
 
 
 def test_a_pinned_digest_refuses_other_bytes(here: Path) -> None:
@@ -432,11 +418,11 @@ def test_bad_csv_exit_2_naming_file_and_row_nothing_replaced(here: Path, case: s
     params = write_params(here / "params.yaml", params_dict(entry_block("csv")))
     assert simulate(params).exit_code == 0
     store = here / "data" / "osc" / "trajectories.zarr"
-    before = digest_of(store)
+    before = file_digest(store)
     breaker, needles = BAD_CSV[case]
     breaker(here / "csv" / "run006.csv")
     one_error(simulate(params), *needles)
-    assert digest_of(store) == before
+    assert file_digest(store) == before
     assert [p.name for p in store.parent.iterdir() if p.name.startswith(".")] == []
 
 
