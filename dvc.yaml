@@ -1,22 +1,23 @@
 # The koop study. Entries come from `systems` (entry -> system module) and models from
 # `models` (no RBF set) and `rbf_models` (each with its own RBF set) in params.yaml, so a
 # new system, variant or model needs no new stage block here. Each stage declares only the
-# params keys and code it reads, so `dvc repro` reruns exactly what a change touches.
+# params keys it reads and one digest of the code it runs (data/code/<family>.json, made by
+# the `code` stage from the table in koopcli/stages/code_digest.py), so `dvc repro` reruns
+# exactly what a change touches.
 stages:
+  code:                      # sha256 of the files each stage family runs; a code change
+    cmd: koop digest-code    # reruns this, then the stages whose family file changed
+    deps:
+      - koopcli
+    outs:
+      - data/code
+
   simulate:
     foreach: ${systems}
     do:
       cmd: koop simulate --system ${key}
       deps:
-        - koopcli/systems/base.py
-        - koopcli/systems/excitation.py
-        - koopcli/systems/${item}
-        - koopcli/stages/simulate.py
-        - koopcli/stages/freshness.py
-        - koopcli/simulation
-        - koopcli/io
-        - koopcli/params.py
-        - koopcli/seeding.py
+        - data/code/simulate-${item}.json
       params:
         - seed
         - systems.${key}
@@ -30,14 +31,8 @@ stages:
       model: ${rbf_models}
     cmd: koop cluster-rbf --system ${item.system} --model ${item.model}
     deps:
+      - data/code/cluster-rbf.json
       - data/${item.system}/trajectories.zarr
-      - koopcli/observables/rbf.py
-      - koopcli/observables/base.py
-      - koopcli/stages/cluster_rbf.py
-      - koopcli/stages/freshness.py
-      - koopcli/io
-      - koopcli/params.py
-      - koopcli/seeding.py
     params:
       - seed
       - cluster_rbf.${item.system}.${item.model}
@@ -50,16 +45,9 @@ stages:
       model: ${rbf_models}
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
+      - data/code/train.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/rbf/${item.model}.zarr
-      - koopcli/models
-      - koopcli/observables
-      - koopcli/systems/excitation.py   # inputs on the model step
-      - koopcli/stages/train.py
-      - koopcli/stages/freshness.py
-      - koopcli/io
-      - koopcli/params.py
-      - koopcli/seeding.py
     params:
       - seed
       - train.${item.system}.stride
@@ -76,15 +64,8 @@ stages:
       model: ${models}
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
+      - data/code/train.json
       - data/${item.system}/trajectories.zarr
-      - koopcli/models
-      - koopcli/observables
-      - koopcli/systems/excitation.py   # inputs on the model step
-      - koopcli/stages/train.py
-      - koopcli/stages/freshness.py
-      - koopcli/io
-      - koopcli/params.py
-      - koopcli/seeding.py
     params:
       - seed
       - train.${item.system}.stride
@@ -101,15 +82,9 @@ stages:
       base: ${multistep}
     cmd: koop train --system ${item.system} --model ${item.base}_ms
     deps:
+      - data/code/train.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.base}.zarr
-      - koopcli/models
-      - koopcli/observables
-      - koopcli/stages/train.py
-      - koopcli/stages/freshness.py
-      - koopcli/io
-      - koopcli/params.py
-      - koopcli/seeding.py
     params:
       - seed
       - train.${item.system}.stride
@@ -127,15 +102,9 @@ stages:
       base: ${bilinear.bases}
     cmd: koop train --system ${item.system} --model ${item.base}_bl
     deps:
+      - data/code/train.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.base}.zarr
-      - koopcli/models
-      - koopcli/observables
-      - koopcli/stages/train.py
-      - koopcli/stages/freshness.py
-      - koopcli/io
-      - koopcli/params.py
-      - koopcli/seeding.py
     params:
       - seed
       - train.${item.system}.stride
@@ -152,22 +121,9 @@ stages:
     do:
       cmd: koop evaluate --system ${key}
       deps:
+        - data/code/evaluate-${item}.json
         - data/${key}/trajectories.zarr
         - data/${key}/models
-        - koopcli/metrics.py
-        - koopcli/stats.py
-        - koopcli/models
-        - koopcli/observables
-        - koopcli/systems/base.py
-        - koopcli/systems/excitation.py
-        - koopcli/systems/${item}
-        - koopcli/stages/evaluate.py
-        - koopcli/stages/measured.py
-        - koopcli/stages/freshness.py
-        - koopcli/metrics_schema.py
-        - koopcli/io
-        - koopcli/params.py
-        - koopcli/seeding.py
       params:
         - seed
         - models
@@ -190,19 +146,9 @@ stages:
     do:
       cmd: koop control --system ${key}
       deps:
+        - data/code/control.json
         - data/${key}/trajectories.zarr
         - data/${key}/models     # the Koopman models control.<entry>.models plans with
-        - koopcli/control
-        - koopcli/models
-        - koopcli/observables
-        - koopcli/systems        # the entry's system (block or peg) and its task
-        - koopcli/stages/control.py
-        - koopcli/stages/control_peg.py
-        - koopcli/stages/freshness.py
-        - koopcli/metrics.py
-        - koopcli/io
-        - koopcli/params.py
-        - koopcli/seeding.py
       params:
         - seed
         - systems.${key}
@@ -222,16 +168,8 @@ stages:
   report:
     cmd: koop report
     deps:
+      - data/code/report.json
       - data                 # every entry's artefacts and the sweep summaries (data/sweeps)
-      - koopcli/report
-      - koopcli/stages/report.py
-      - koopcli/sweep.py
-      - koopcli/metrics_schema.py
-      - koopcli/metrics.py
-      - koopcli/stats.py
-      - koopcli/models/__init__.py   # the registry: roles, descriptions, colours
-      - koopcli/io
-      - koopcli/params.py
     params:
       - seed
       - report

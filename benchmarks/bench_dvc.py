@@ -5,9 +5,11 @@ Prints a Markdown table of the median wall time over ``--repeat`` runs of ``dvc 
 cached ``dvc repro`` (nothing to run), the cheapest stage alone (``koop train --system block
 --model freeze``, a fit of 0 s: imports, params, one read and one write) and through DVC
 (``dvc repro -s -f train@block-freeze``, which rewrites the same lock entry), and ``koop
---help``. Each DVC status/repro runs once with ``ruamel.yaml.clib`` importable and once with
-it blocked (``sys.modules`` entry ``None``) unless ``--c-parser-only``; all are interleaved
-so that the machine's drift hits each alike. Needs the study's ``dvc.lock`` to match the
+--help``. With ``--against DIR`` the cached commands and the one-stage repro also run in
+``DIR`` (another up-to-date study), in turn with this one's. Each DVC status/repro runs
+once with ``ruamel.yaml.clib`` importable and once with it blocked (``sys.modules`` entry
+``None``) unless ``--c-parser-only``; all are interleaved so that the machine's drift hits
+each alike. Needs the study's ``dvc.lock`` to match the
 workspace (else ``dvc repro`` would run stages: the script refuses).
 
 Before the table it prints what DVC walks (files and folders under ``data/``, the lock's
@@ -98,6 +100,9 @@ def main() -> None:
     parsers = [("C parser", WITH_C)] + ([] if args.c_parser_only else
                                         [("pure Python", BLOCKED)])
     print(study_shape())
+    if args.against:
+        print(f"{args.against}: " + study_shape(os.path.join(args.against, "data"),
+                                                os.path.join(args.against, "dvc.lock")))
     parse, dump = lock_round_trip(repeat=args.repeat)
     print(f"dvc.lock round trip (in process, median of {args.repeat}): parse {parse:.2f} s, "
           f"dump {dump:.2f} s")
@@ -121,6 +126,11 @@ def main() -> None:
         times.setdefault(("koop train --system block --model freeze", "-"), []).append(seconds)
         seconds, _ = timed([py, "-c", WITH_C, "repro", "-s", "-f", STAGE], env)
         times.setdefault((f"dvc repro -s -f {STAGE}", "C parser"), []).append(seconds)
+        if args.against:  # the same koop command, under the other study's DVC files
+            seconds, _ = timed([py, "-c", WITH_C, "repro", "-s", "-f", STAGE], env,
+                               cwd=args.against)
+            times.setdefault((f"dvc repro -s -f {STAGE} in {args.against}", "C parser"),
+                             []).append(seconds)
         seconds, _ = timed([py, "-m", "koopcli", "--help"], env)
         times.setdefault(("koop --help", "-"), []).append(seconds)
     print(f"| command | ruamel parser | median wall (s) over {args.repeat} | median CPU (s) |")

@@ -314,6 +314,23 @@ def report(
     print("wrote " + ", ".join(str(w) for w in written))
 
 
+@app.command("digest-code")
+@user_errors
+def digest_code(data_dir: DataOpt = Path("data"), out: PathOpt = None) -> None:
+    """Digest the code each stage family runs -> data/code/<family>.json.
+
+    The stages of dvc.yaml depend on their family's file instead of listing code paths:
+    a code change reruns the stages whose code it touched (koopcli/stages/code_digest.py)."""
+    from koopcli.io import artefacts as a
+    from koopcli.stages import code_digest as stage
+    from koopcli.systems import MODULES
+
+    out = out or a.code_dir(data_dir)
+    counts = stage.run(out, MODULES)
+    print(f"wrote {out}: {len(counts)} families, "
+          + ", ".join(f"{name} {n}" for name, n in counts.items()) + " files")
+
+
 @app.command("sweep-report")
 @user_errors
 def sweep_report(

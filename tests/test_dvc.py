@@ -13,7 +13,8 @@ import yaml
 
 from koopcli.io import artefacts as a
 from koopcli.models import MODELS
-from koopcli.systems import SYSTEMS
+from koopcli.stages import code_digest as cd
+from koopcli.systems import MODULES
 
 ROOT = Path(__file__).resolve().parents[1]
 DVC = yaml.safe_load((ROOT / "dvc.yaml").read_text())
@@ -89,9 +90,8 @@ def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[lis
 
 def test_stage_names() -> None:
     assert set(STAGES) == {
-        "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "train-bl", "evaluate",
-        "control",
-        "report"
+        "code", "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "train-bl",
+        "evaluate", "control", "report"
     }
 
 
@@ -153,11 +153,22 @@ def test_device_is_in_no_stage_params_and_only_in_deep_model_blocks() -> None:
                 assert MODELS[model].deep, f"train.{entry}.{model}.device"
 
 
-def test_every_stage_depends_on_io_and_params() -> None:
-    for name, stage in STAGES.items():
-        deps = paths(body(stage)["deps"])
-        assert "koopcli/io" in deps, name
-        assert "koopcli/params.py" in deps, name
+def test_code_is_one_digest_per_stage_and_only_the_code_stage_reads_the_package() -> None:
+    """Each stage depends on the digest of its family's code (data/code/<family>.json, written
+    by the `code` stage), never on code paths itself; every family holds io and params."""
+    assert paths(STAGES["code"]["deps"]) == ["koopcli"]
+    assert paths(STAGES["code"]["outs"]) == [str(a.code_dir(Path("data")))]
+    families = cd.family_names(MODULES)
+    for name in set(STAGES) - {"code"}:
+        for deps in expanded(name, "deps"):
+            assert not [d for d in deps if d.startswith("koopcli")], name
+            digests = [d for d in deps if d.startswith("data/code/")]
+            assert len(digests) == 1, (name, digests)
+            family = Path(digests[0]).stem
+            assert family in families, (name, family)
+            kind = "train" if name.startswith("train") else name
+            assert family == kind or family.startswith(f"{kind}-"), (name, family)
+            assert {"io", "params.py"} <= set(families[family]), family
 
 
 def test_commands_are_koop_commands_with_real_options() -> None:
@@ -219,6 +230,7 @@ def test_data_dependencies_are_outputs_of_other_stages() -> None:
                 if dep.startswith("data/") or dep == "data":
                     assert (
                         dep == "data" or dep in outs or any(o.startswith(dep + "/") for o in outs)
+                        or any(dep.startswith(o + "/") for o in outs)
                     ), (name, dep)
 
 
@@ -234,36 +246,13 @@ def test_every_declared_params_key_exists(params_file: str) -> None:
                     node = node[part]
 
 
-def code_deps() -> set[str]:
-    return {
-        p
-        for name in STAGES
-        for group in expanded(name, "deps")
-        for p in group
-        if p.startswith("koopcli")
-    }
-
-
-def test_every_code_dependency_outside_the_systems_exists() -> None:
-    missing = [
-        p
-        for p in sorted(code_deps())
-        if not p.startswith("koopcli/systems/") and not (ROOT / p).exists()
-    ]
-    assert not missing
-
-
-
-
-@pytest.mark.parametrize("module", sorted(SYSTEMS))
-def test_every_code_dependency_of_a_system_stage_exists(module: str) -> None:
-    """The code deps of the stages that run ``module`` (simulate, evaluate) are on disk."""
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_the_system_stages_of_every_module_have_a_digest(module: str) -> None:
+    """Simulate and evaluate of an entry on ``module`` depend on its own family files."""
     params = {**PARAMS, "systems": {"entry": module}}
-    checked = 0
+    families = cd.family_names(MODULES)
     for name in ("simulate", "evaluate"):
-        for deps in expanded(name, "deps", params):
-            for dep in deps:
-                if dep.startswith("koopcli"):
-                    assert (ROOT / dep).exists(), f"{name}: {dep} does not exist"
-                    checked += 1
-    assert checked
+        (deps,) = expanded(name, "deps", params)
+        (digest,) = [d for d in deps if d.startswith("data/code/")]
+        assert Path(digest).stem == f"{name}-{module}"
+        assert f"systems/{module}" in families[f"{name}-{module}"]

@@ -85,6 +85,11 @@ def control_metrics_path(data_dir: Path, entry: str) -> Path:
     return data_dir / entry / "control_metrics.json"
 
 
+def code_dir(data_dir: Path) -> Path:
+    """The digest of the code each stage family runs (``koop digest-code``)."""
+    return data_dir / "code"
+
+
 def timing_path(data_dir: Path, entry: str, stage: str) -> Path:
     return data_dir / entry / "timing" / f"{stage}.json"
 

@@ -43,7 +43,7 @@ import os
 import shutil
 import uuid
 import zipfile
-from collections.abc import AsyncIterator, Iterator, Mapping
+from collections.abc import AsyncIterator, Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -415,6 +415,24 @@ def write_file_atomic(path: str | Path, text: str | bytes) -> None:
             tmp.unlink(missing_ok=True)
 
 
+def write_folder_atomic(path: str | Path, files: Mapping[str, str]) -> None:
+    """Replace folder ``path`` by one holding exactly ``files`` (name -> text): written into
+    a temporary sibling, then swapped in, under the output's lock."""
+    path = Path(path)
+    with output_lock(path):
+        tag = uuid.uuid4().hex[:8]
+        tmp = path.with_name(f".{path.name}.tmp-{tag}")
+        try:
+            tmp.mkdir(parents=True)
+            for name, text in files.items():
+                (tmp / name).write_text(text)
+            _swap(tmp, path, tag)
+        except OSError as exc:
+            raise write_error(path, exc) from None
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
 # --- reading ------------------------------------------------------------------------
 
 
@@ -573,7 +591,7 @@ METADATA = "zarr.json"
 NODE_TYPES = ("group", "array")
 
 
-def _metadata_fault(read: Any) -> str | None:
+def _metadata_fault(read: Callable[[], bytes]) -> str | None:
     """What is wrong with zarr v3 metadata whose bytes ``read()`` returns, or ``None`` if it
     is sound."""
     try:
@@ -598,7 +616,8 @@ def _metadata_fault(read: Any) -> str | None:
     return None
 
 
-def _metadata_files(path: Path, archive: zipfile.ZipFile | None) -> list[tuple[str, Any]]:
+def _metadata_files(path: Path, archive: zipfile.ZipFile | None
+                    ) -> list[tuple[str, Callable[[], bytes]]]:
     """(relative name, reader of its bytes) of every ``zarr.json`` of artefact ``path``, a
     packed one (``archive``) or a group folder, sorted by name."""
     if archive is not None:
