@@ -104,11 +104,15 @@ def digest(root: Path, paths: Iterable[str]) -> dict[str, str]:
     }
 
 
+def _family_text(name: str, paths: tuple[str, ...], files: dict[str, str]) -> str:
+    body = {"family": name, "paths": list(paths), "files": files}
+    return json.dumps(body, indent=1, sort_keys=True) + "\n"
+
+
 def family_file(name: str, paths: tuple[str, ...], root: Path) -> str:
     """The text of ``data/code/<name>.json``: the family's paths and its files' digests,
     byte-stable (sorted keys, fixed layout)."""
-    body = {"family": name, "paths": list(paths), "files": digest(root, paths)}
-    return json.dumps(body, indent=1, sort_keys=True) + "\n"
+    return _family_text(name, paths, digest(root, paths))
 
 
 def run(out: Path, system_modules: Iterable[str], root: Path | None = None) -> dict[str, int]:
@@ -121,7 +125,8 @@ def run(out: Path, system_modules: Iterable[str], root: Path | None = None) -> d
     texts: dict[str, str] = {}
     counts: dict[str, int] = {}
     for name, paths in family_names(system_modules).items():
-        texts[f"{name}.json"] = family_file(name, paths, root)
-        counts[name] = len(json.loads(texts[f"{name}.json"])["files"])
+        files = digest(root, paths)
+        texts[f"{name}.json"] = _family_text(name, paths, files)
+        counts[name] = len(files)
     write_folder_atomic(out, texts)
     return counts
