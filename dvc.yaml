@@ -1,9 +1,10 @@
 # The koop study. Entries come from `systems` (entry -> system module) and models from
 # `models` (no RBF set) and `rbf_models` (each with its own RBF set) in params.yaml, so a
-# new system, variant or model needs no new stage block here. Each stage declares only the
-# params keys it reads and one digest of the code it runs (data/code/<family>.json, made by
-# the `code` stage from the table in koopcli/stages/code_digest.py), so `dvc repro` reruns
-# exactly what a change touches.
+# new system, variant or model needs no new stage block here. Each stage depends on one
+# digest of the code it runs (data/code/<family>.json, made by the `code` stage from the
+# table in koopcli/stages/code_digest.py) and one file of the params.yaml keys it reads
+# (data/params/<stage>.json, made by the `params` stage from the table in
+# koopcli/stages/params_digest.py), so `dvc repro` reruns exactly what a change touches.
 stages:
   code:                      # sha256 of the files each stage family runs; a code change
     cmd: koop digest-code    # reruns this, then the stages whose family file changed
@@ -12,16 +13,22 @@ stages:
     outs:
       - data/code
 
+  params:                    # the params.yaml keys each stage reads; a params change reruns
+    cmd: koop digest-params  # this, then the stages whose file changed
+    deps:
+      - data/code/params.json
+    params:
+      - params.yaml:
+    outs:
+      - data/params
+
   simulate:
     foreach: ${systems}
     do:
       cmd: koop simulate --system ${key}
       deps:
         - data/code/simulate-${item}.json
-      params:
-        - seed
-        - systems.${key}
-        - simulate.${key}
+        - data/params/simulate-${key}.json
       outs:
         - data/${key}/trajectories.zarr
 
@@ -32,10 +39,8 @@ stages:
     cmd: koop cluster-rbf --system ${item.system} --model ${item.model}
     deps:
       - data/code/cluster-rbf.json
+      - data/params/cluster-rbf-${item.system}-${item.model}.json
       - data/${item.system}/trajectories.zarr
-    params:
-      - seed
-      - cluster_rbf.${item.system}.${item.model}
     outs:
       - data/${item.system}/rbf/${item.model}.zarr
 
@@ -46,12 +51,9 @@ stages:
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
       - data/code/train.json
+      - data/params/train-${item.system}-${item.model}.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/rbf/${item.model}.zarr
-    params:
-      - seed
-      - train.${item.system}.stride
-      - train.${item.system}.${item.model}
     outs:
       - data/${item.system}/models/${item.model}.zarr
     plots:
@@ -65,11 +67,8 @@ stages:
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
       - data/code/train.json
+      - data/params/train-${item.system}-${item.model}.json
       - data/${item.system}/trajectories.zarr
-    params:
-      - seed
-      - train.${item.system}.stride
-      - train.${item.system}.${item.model}
     outs:
       - data/${item.system}/models/${item.model}.zarr
     plots:
@@ -83,13 +82,9 @@ stages:
     cmd: koop train --system ${item.system} --model ${item.base}_ms
     deps:
       - data/code/train.json
+      - data/params/train-${item.system}-${item.base}_ms.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.base}.zarr
-    params:
-      - seed
-      - train.${item.system}.stride
-      - train.${item.system}.${item.base}
-      - train.${item.system}.${item.base}_ms
     outs:
       - data/${item.system}/models/${item.base}_ms.zarr
     plots:
@@ -103,13 +98,9 @@ stages:
     cmd: koop train --system ${item.system} --model ${item.base}_bl
     deps:
       - data/code/train.json
+      - data/params/train-${item.system}-${item.base}_bl.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.base}.zarr
-    params:
-      - seed
-      - train.${item.system}.stride
-      - train.${item.system}.${item.base}
-      - train.${item.system}.${item.base}_bl
     outs:
       - data/${item.system}/models/${item.base}_bl.zarr
     plots:
@@ -122,16 +113,9 @@ stages:
       cmd: koop evaluate --system ${key}
       deps:
         - data/code/evaluate-${item}.json
+        - data/params/evaluate-${key}.json
         - data/${key}/trajectories.zarr
         - data/${key}/models
-      params:
-        - seed
-        - models
-        - rbf_models
-        - multistep
-        - bilinear
-        - evaluate
-        - train.${key}
       outs:
         - data/${key}/eval.zarr
       metrics:
@@ -147,18 +131,9 @@ stages:
       cmd: koop control --system ${key}
       deps:
         - data/code/control.json
+        - data/params/control-${key}.json
         - data/${key}/trajectories.zarr
         - data/${key}/models     # the Koopman models control.<entry>.models plans with
-      params:
-        - seed
-        - systems.${key}
-        - models
-        - rbf_models
-        - multistep
-        - bilinear
-        - simulate.${key}
-        - train.${key}
-        - control.${key}
       outs:
         - data/${key}/control
       metrics:
@@ -169,18 +144,8 @@ stages:
     cmd: koop report
     deps:
       - data/code/report.json
+      - data/params/report.json
       - data                 # every entry's artefacts and the sweep summaries (data/sweeps)
-    params:
-      - seed
-      - report
-      - systems
-      - models
-      - rbf_models
-      - multistep
-      - bilinear
-      - evaluate
-      - train                # each entry's stride (staleness of its evaluation)
-      - control
     outs:
       - reports/report.html:
           cache: false

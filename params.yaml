@@ -1,7 +1,8 @@
 # koop study parameters. Every key is validated (koopcli/params.py); a typo is an error.
-# Units are SI. DVC stages read only the keys they declare (dvc.yaml), so a change reruns
-# exactly the stages it touches (e.g. cluster_rbf.peg.rbf.eps: cluster-rbf@peg-rbf and
-# train-rbf@peg-rbf, then evaluate@peg and the report).
+# Units are SI. Each DVC stage depends on the keys it reads (data/params/<stage>.json, written
+# by the `params` stage), so a change reruns exactly the stages it touches (e.g.
+# cluster_rbf.peg.rbf.eps: cluster-rbf@peg-rbf and train-rbf@peg-rbf, then evaluate@peg,
+# what else reads its models, and the report).
 seed: 0                      # root seed; each stage derives its own stream from it
 systems:                     # study entry -> system module (koopcli/systems)
   block: block               # sliding block, Stribeck friction (paper sec. VI)

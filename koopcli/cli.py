@@ -331,6 +331,25 @@ def digest_code(data_dir: DataOpt = Path("data"), out: PathOpt = None) -> None:
           + ", ".join(f"{name} {n}" for name, n in counts.items()) + " files")
 
 
+@app.command("digest-params")
+@user_errors
+def digest_params(
+    params: ParamsOpt = Path("params.yaml"),
+    data_dir: DataOpt = Path("data"),
+    out: PathOpt = None,
+) -> None:
+    """Validate the params and write the keys each stage reads -> data/params/<stage>.json.
+
+    The stages of dvc.yaml depend on their own file instead of declaring params keys: a
+    params change reruns the stages whose keys it touched (koopcli/stages/params_digest.py)."""
+    from koopcli.io import artefacts as a
+    from koopcli.stages import params_digest as stage
+
+    out = out or a.params_dir(data_dir)
+    n = stage.run(params, out)
+    print(f"wrote {out}: the params of {n} stages")
+
+
 @app.command("sweep-report")
 @user_errors
 def sweep_report(

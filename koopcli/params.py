@@ -415,6 +415,12 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
 
 def load_params(path: str | Path = "params.yaml") -> Params:
     """Read and validate params.yaml; ``ParamsError`` names the file and each bad field."""
+    return parse_params(load_raw(path), str(Path(path)))
+
+
+def load_raw(path: str | Path = "params.yaml") -> Any:
+    """The params file as YAML loads it (merge keys resolved), not yet validated;
+    ``ParamsError`` names the file when it is missing, unreadable or not YAML."""
     p = Path(path)
     if p.is_dir():
         raise ParamsError(f"{p}: is a directory, not a params file")
@@ -428,7 +434,7 @@ def load_params(path: str | Path = "params.yaml") -> Params:
         raw = _safe_load(text)
     except yaml.YAMLError as exc:
         raise ParamsError(f"{p}: not valid YAML: {exc}".replace("\n", " ")) from None
-    return parse_params(raw, str(p))
+    return raw
 
 
 def _safe_load(text: str) -> Any:

@@ -9,6 +9,8 @@ systems: {peg_mj: mujoco}
 models: [freeze, cv, dmd, knn, knn_state, poly]
 rbf_models: [rbf]
 multistep: [rbf]
+bilinear: {entries: [], bases: []}   # none here (dvc.yaml loops over bilinear and control)
+control: {}
 simulate:
   peg_mj:
     mjcf: null                    # null: the shipped peg scene; else a path to your MJCF

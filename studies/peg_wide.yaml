@@ -9,6 +9,8 @@ systems: {peg_wide: peg}
 models: [freeze, cv, dmd, knn, knn_state, poly, dkn]
 rbf_models: [rbf, rbf_large, rbf_uniform, combined]
 multistep: [rbf, poly]
+bilinear: {entries: [], bases: []}   # none here (dvc.yaml loops over bilinear and control)
+control: {}
 simulate:
   peg_wide:
     peg_width: 0.02

@@ -8,6 +8,8 @@ systems: {oscillator: recorded}
 models: [freeze, cv, dmd, knn, poly]
 rbf_models: [rbf]
 multistep: [rbf]
+bilinear: {entries: [], bases: []}   # none here (dvc.yaml loops over bilinear and control)
+control: {}
 simulate:
   oscillator:
     path: recordings/oscillator   # a folder of *.csv (or an .npz, .zarr, .h5 file)

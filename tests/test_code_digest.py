@@ -63,7 +63,7 @@ def test_a_path_the_table_names_that_is_gone_is_one_error(tmp_path: Path) -> Non
 def test_system_families_expand_per_module_and_the_rest_once() -> None:
     names = cd.family_names(["block", "peg"])
     assert set(names) == {"simulate-block", "simulate-peg", "evaluate-block", "evaluate-peg",
-                          "cluster-rbf", "train", "control", "report"}
+                          "cluster-rbf", "train", "control", "params", "report"}
     assert "systems/peg" in names["simulate-peg"] and "systems/peg" not in names[
         "simulate-block"]
     assert all(cd.SYSTEM not in p for paths in names.values() for p in paths)
@@ -110,6 +110,7 @@ _PROBES = {
     "control": "import koopcli.stages.control, koopcli.stages.control_peg\n"
                "from koopcli.models import MODELS\nlist(MODELS.values())",
     "report": "import koopcli.stages.report",
+    "params": "import koopcli.stages.params_digest",
     "schema": "import koopcli.params",
 }
 _PLUMBING = {"__init__.py", "errors.py", "progress.py", "registry.py", "stages/__init__.py",

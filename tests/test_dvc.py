@@ -4,7 +4,11 @@ what its command reads and writes."""
 from __future__ import annotations
 
 import itertools
+import os
 import re
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +17,9 @@ import yaml
 
 from koopcli.io import artefacts as a
 from koopcli.models import MODELS
+from koopcli.params import parse_params
 from koopcli.stages import code_digest as cd
+from koopcli.stages import params_digest as pd
 from koopcli.systems import MODULES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,6 +82,8 @@ def substitute_ref(ref: Any, params: dict[str, Any]) -> Any:
     assert match, ref
     value: Any = params
     for part in match.group(1).split("."):
+        assert isinstance(value, dict) and part in value, \
+            f"dvc.yaml uses {ref}, which the params file lacks (DVC stops on it)"
         value = value[part]
     return value
 
@@ -90,7 +98,7 @@ def expanded(name: str, field: str, params: dict[str, Any] = PARAMS) -> list[lis
 
 def test_stage_names() -> None:
     assert set(STAGES) == {
-        "code", "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "train-bl",
+        "code", "params", "simulate", "cluster-rbf", "train-rbf", "train", "train-ms", "train-bl",
         "evaluate", "control", "report"
     }
 
@@ -130,22 +138,23 @@ def test_multistep_stages_depend_on_their_base_model() -> None:
 def test_train_without_rbf_has_no_rbf_dependency() -> None:
     stage = STAGES["train"]
     assert stage["matrix"]["model"] == "${models}"
-    assert not [d for d in paths(stage["deps"]) if "rbf" in d]
-    assert not [p for p in params_keys(stage) if "rbf" in p]
+    assert not [d for d in paths(stage["deps"]) if "/rbf/" in d]
+    top = parse_params(PARAMS).top
+    for name, (kind, fields) in pd.stage_instances(top).items():
+        if kind == "train" and fields["model"] in PARAMS["models"]:
+            assert not [k for k in pd.slice_of(PARAMS, kind, fields) if "rbf" in k], name
 
 
 def test_train_rbf_depends_on_its_own_rbf_set() -> None:
     stage = STAGES["train-rbf"]
     assert stage["matrix"]["model"] == "${rbf_models}"
     assert "data/${item.system}/rbf/${item.model}.zarr" in paths(stage["deps"])
-    assert "train.${item.system}.${item.model}" in params_keys(stage)
+    assert "data/params/train-${item.system}-${item.model}.json" in paths(stage["deps"])
     assert STAGES["cluster-rbf"]["matrix"]["model"] == "${rbf_models}"
     assert paths(STAGES["cluster-rbf"]["outs"]) == ["data/${item.system}/rbf/${item.model}.zarr"]
 
 
-def test_device_is_in_no_stage_params_and_only_in_deep_model_blocks() -> None:
-    for name, stage in STAGES.items():
-        assert not [k for k in params_keys(stage) if "device" in k.split(".")], name
+def test_device_is_only_in_deep_model_blocks() -> None:
     assert "device" not in PARAMS["train"]
     for entry, block in PARAMS["train"].items():
         for model, config in block.items():
@@ -234,16 +243,39 @@ def test_data_dependencies_are_outputs_of_other_stages() -> None:
                     ), (name, dep)
 
 
-@pytest.mark.parametrize("params_file", ["params.yaml", "ci/smoke-params.yaml"])
-def test_every_declared_params_key_exists(params_file: str) -> None:
+def test_params_is_one_slice_per_stage_and_only_the_params_stage_reads_params_yaml() -> None:
+    """The `params` stage tracks the whole params file and writes data/params/<stage>.json;
+    every other stage declares no params and depends on exactly its own slice."""
+    stage = STAGES["params"]
+    assert stage["params"] == [{"params.yaml": None}]
+    assert paths(stage["deps"]) == ["data/code/params.json"]
+    assert paths(stage["outs"]) == [str(a.params_dir(Path("data")))]
+    assert params_keys(STAGES["code"]) == []
+
+
+STUDY_FILES = ["params.yaml", "ci/smoke-params.yaml",
+               *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "studies").glob("*.yaml"))]
+
+
+@pytest.mark.parametrize("params_file", STUDY_FILES)
+def test_each_stage_depends_on_its_own_slice(params_file: str) -> None:
     params = yaml.safe_load((ROOT / params_file).read_text())
-    for name, stage in STAGES.items():
-        for values in instances(name, params):
-            for key in params_keys(stage):
-                node: Any = params
-                for part in substitute(key, values).split("."):
-                    assert isinstance(node, dict) and part in node, (params_file, name, key)
-                    node = node[part]
+    written = set(pd.stage_instances(parse_params(params, params_file).top))
+    used: list[str] = []
+    for name in set(STAGES) - {"code", "params"}:
+        assert "params" not in body(STAGES[name]), name
+        kind = "train" if name.startswith("train") else name
+        for deps, values in zip(expanded(name, "deps", params), instances(name, params),
+                                strict=True):
+            (slice_dep,) = [d for d in deps if d.startswith("data/params/")]
+            stem = Path(slice_dep).stem
+            assert stem == kind or stem.startswith(f"{kind}-"), (name, stem)
+            model = values.get("item.model") or (
+                f"{values['item.base']}_{name[-2:]}" if "item.base" in values else None)
+            assert stem == pd.slice_name(kind, values.get("key") or values.get("item.system"),
+                                         model), (name, stem)
+            used.append(stem)
+    assert sorted(used) == sorted(written), "each slice is read by exactly one stage"
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))
@@ -256,3 +288,24 @@ def test_the_system_stages_of_every_module_have_a_digest(module: str) -> None:
         (digest,) = [d for d in deps if d.startswith("data/code/")]
         assert Path(digest).stem == f"{name}-{module}"
         assert f"systems/{module}" in families[f"{name}-{module}"]
+
+
+DVC_BIN = shutil.which("dvc") or str(Path(sys.executable).with_name("dvc"))
+
+
+@pytest.mark.skipif(not Path(DVC_BIN).exists(), reason="needs dvc")
+@pytest.mark.parametrize("params_file", STUDY_FILES)
+def test_dvc_reads_the_pipeline_with_every_shipped_study_file(tmp_path: Path,
+                                                             params_file: str) -> None:
+    """``cp <study> params.yaml && dvc repro`` (README) needs every list dvc.yaml loops over;
+    DVC's own stage list is the one these tests expand."""
+    shutil.copy(ROOT / "dvc.yaml", tmp_path / "dvc.yaml")
+    shutil.copy(ROOT / params_file, tmp_path / "params.yaml")
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    for args in (["init", "--no-scm", "-q"], ["stage", "list"]):
+        done = subprocess.run([DVC_BIN, *args], cwd=tmp_path, capture_output=True, text=True,
+                              timeout=120, check=False, env=env)
+        assert done.returncode == 0, (params_file, done.stderr[-600:])
+    listed = {line.split()[0] for line in done.stdout.splitlines() if line.strip()}
+    params = yaml.safe_load((ROOT / params_file).read_text())
+    assert listed == stage_instance_names(params)

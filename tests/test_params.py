@@ -39,7 +39,7 @@ def test_shipped_params_validate(path: Path) -> None:
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
-def test_shipped_params_cover_every_key_dvc_declares(path: Path) -> None:
+def test_shipped_params_name_every_model_and_rbf_set_of_each_entry(path: Path) -> None:
     raw = yaml.safe_load(path.read_text())
     assert isinstance(raw["systems"], dict)
     for entry in raw["systems"]:

@@ -90,6 +90,11 @@ def code_dir(data_dir: Path) -> Path:
     return data_dir / "code"
 
 
+def params_dir(data_dir: Path) -> Path:
+    """The params keys each stage reads, one file per stage (``koop digest-params``)."""
+    return data_dir / "params"
+
+
 def timing_path(data_dir: Path, entry: str, stage: str) -> Path:
     return data_dir / entry / "timing" / f"{stage}.json"
 

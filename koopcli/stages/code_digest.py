@@ -44,6 +44,8 @@ FAMILY_CODE: dict[str, tuple[str, ...]] = {
     # insertion) and the metrics it scores them with
     "control": ("control", "models", "observables", "systems", "stages/control.py",
                 "stages/control_peg.py", "metrics.py", *_CORE),
+    # the slices of params.yaml each stage depends on (the params it reads)
+    "params": ("stages/params_digest.py", "models/__init__.py", *_CORE),
     # the report draws the peg's geometry and outcomes, and reads each model's role
     "report": ("report", "stages/report.py", "sweep.py", "metrics_schema.py", "metrics.py",
                "stats.py", "models/__init__.py", "models/base.py", "systems", "io",
