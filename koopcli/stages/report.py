@@ -316,12 +316,11 @@ def _sweeps(doc: Document, data_dir: Path) -> None:
 
 def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
     doc = Document("koop study report: Koopman models of contact-rich dynamics")
+    models = list(dict.fromkeys(m for e in params.systems for m in params.models_of(e)))
     doc.paragraph(
         f"Made by {_code_version()} from params hash {fingerprint(params.dump())}. Entries: "
-        f"{', '.join(f'{k} ({v})' for k, v in params.systems.items())}; models: "
-        + "; ".join(f"{n} ({MODELS[n].role}: {MODELS[n].description})"
-                    for n in dict.fromkeys(m for e in params.systems
-                                           for m in params.models_of(e))) + "."
+        f"{', '.join(f'{k} ({v})' for k, v in params.systems.items())}; {len(models)} models, "
+        "each described under \"Models of the study\" at the end."
     )
     top = len(doc.blocks)
     evidence: list[Evidence] = []
@@ -339,6 +338,9 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
             for anchor in doc.anchors_since(index)[:1]:
                 controls[entry] = anchor
     _sweeps(doc, data_dir)
+    doc.heading("Models of the study", anchor="models")
+    doc.table(["model", "role", "what it is"],
+              [[n, MODELS[n].role, MODELS[n].description] for n in models])
     doc.insert(top, overview(evidence, controls, data_dir, doc.anchors))
     html_path, md_path = out_dir / "report.html", out_dir / "report.md"
     write_file_atomic(html_path, doc.to_html())
