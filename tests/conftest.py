@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+import sys
 import zipfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -14,6 +15,9 @@ from typing import Any
 import numpy as np
 import pytest
 import yaml
+
+DVC_BIN = shutil.which("dvc") or str(Path(sys.executable).with_name("dvc"))
+"""The ``dvc`` of this environment (on PATH, else beside the running Python)."""
 
 TINY_MODELS = ["freeze", "dmd", "knn", "poly"]
 TINY_RBF_MODELS = ["rbf", "rbf_uniform"]

@@ -8,7 +8,6 @@ import os
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +20,8 @@ from koopcli.params import parse_params
 from koopcli.stages import code_digest as cd
 from koopcli.stages import params_digest as pd
 from koopcli.systems import MODULES
+
+from .conftest import DVC_BIN
 
 ROOT = Path(__file__).resolve().parents[1]
 DVC = yaml.safe_load((ROOT / "dvc.yaml").read_text())
@@ -288,9 +289,6 @@ def test_the_system_stages_of_every_module_have_a_digest(module: str) -> None:
         (digest,) = [d for d in deps if d.startswith("data/code/")]
         assert Path(digest).stem == f"{name}-{module}"
         assert f"systems/{module}" in families[f"{name}-{module}"]
-
-
-DVC_BIN = shutil.which("dvc") or str(Path(sys.executable).with_name("dvc"))
 
 
 @pytest.mark.skipif(not Path(DVC_BIN).exists(), reason="needs dvc")

@@ -4,7 +4,6 @@ each holds exactly the keys its stage reads, so a params change reruns the stage
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,9 +17,11 @@ from koopcli.cli import app
 from koopcli.params import parse_params
 from koopcli.stages import params_digest as pd
 
+from .conftest import DVC_BIN
+
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ("params.yaml", "ci/smoke-params.yaml")
-DVC = shutil.which("dvc") or str(Path(sys.executable).with_name("dvc"))
+DVC = DVC_BIN
 runner = CliRunner()
 
 
@@ -153,7 +154,7 @@ def _ran(log: str) -> set[str]:
     return {line.split("'")[1] for line in log.splitlines() if line.startswith("Running stage")}
 
 
-@pytest.mark.skipif(shutil.which("git") is None or not Path(DVC).exists(), reason="needs dvc")
+@pytest.mark.skipif(not Path(DVC).exists(), reason="needs dvc")
 def test_dvc_reruns_only_the_stage_whose_keys_changed(tmp_path: Path) -> None:
     """Through DVC itself: the ``params`` stage tracks the whole file; a stage that depends
     on its slice reruns when one of its keys changes, and not for another stage's key."""

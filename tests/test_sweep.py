@@ -23,11 +23,13 @@ from koopcli.cli import app
 from koopcli.report.document import Document
 from koopcli.report.sweep import line_params, plotted_models, sweep_section
 
+from .conftest import DVC_BIN
+
 DATA = Path(__file__).parent / "data"
 FIXTURE = DATA / "exp_show_tiny.json"
 N_CENTERS, EPS = "cluster_rbf.block.rbf.n_centers", "cluster_rbf.block.rbf.eps"
 FIXTURE_GRID = [f"{N_CENTERS}=10,20", f"{EPS}=0.5,1.0"]
-DVC = shutil.which("dvc") or str(Path(sys.executable).with_name("dvc"))
+DVC = DVC_BIN
 
 
 def _sh(args: list[str], cwd: Path) -> str:
