@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from koopcli.io import artefacts as a
-from koopcli.models import MODELS
+from koopcli.models import MODELS, bilinear_name, multistep_name
 from koopcli.params import parse_params
 from koopcli.stages import code_digest as cd
 from koopcli.stages import params_digest as pd
@@ -258,6 +258,10 @@ STUDY_FILES = ["params.yaml", "ci/smoke-params.yaml",
                *sorted(p.relative_to(ROOT).as_posix() for p in (ROOT / "studies").glob("*.yaml"))]
 
 
+REFINED = {"train-ms": multistep_name, "train-bl": bilinear_name}
+"""The stages whose matrix runs over a base model -> the name of the model they train."""
+
+
 @pytest.mark.parametrize("params_file", STUDY_FILES)
 def test_each_stage_depends_on_its_own_slice(params_file: str) -> None:
     params = yaml.safe_load((ROOT / params_file).read_text())
@@ -272,7 +276,7 @@ def test_each_stage_depends_on_its_own_slice(params_file: str) -> None:
             stem = Path(slice_dep).stem
             assert stem == kind or stem.startswith(f"{kind}-"), (name, stem)
             model = values.get("item.model") or (
-                f"{values['item.base']}_{name[-2:]}" if "item.base" in values else None)
+                REFINED[name](values["item.base"]) if "item.base" in values else None)
             assert stem == pd.slice_name(kind, values.get("key") or values.get("item.system"),
                                          model), (name, stem)
             used.append(stem)
