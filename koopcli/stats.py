@@ -557,6 +557,50 @@ def seed_spread(err: np.ndarray) -> SeedSpread:
     )
 
 
+def wilson_interval(k: int, n: int, confidence: float) -> tuple[float, float]:
+    """Wilson score interval of a proportion ``k / n`` at two-sided level ``confidence``;
+    ``(nan, nan)`` for ``n == 0``."""
+    if n == 0:
+        return float("nan"), float("nan")
+    z = float(sps.norm.ppf(0.5 + confidence / 2.0))
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z / denom * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def mean_interval(values: np.ndarray, confidence: float) -> dict[str, float]:
+    """``{mean, low, high}``: the mean of ``values`` (n,) with its Student-t interval."""
+    iv = t_interval(np.asarray(values, float), confidence)
+    return {"mean": float(iv.mean), "low": float(iv.low), "high": float(iv.high)}
+
+
+def exact_mcnemar(success_a: Sequence[bool], success_b: Sequence[bool]) -> dict[str, float | int]:
+    """Exact (binomial) McNemar test of two controllers on the same tasks.
+
+    ``success_a``/``success_b`` (n,) bool, task ``i`` of both on the same start. Only the
+    discordant tasks carry information: ``b01`` (a failed, b succeeded) and ``b10`` (a
+    succeeded, b failed); under the null each discordant task goes either way with
+    probability 1/2, so the two-sided p is ``min(1, 2 P(Binom(b01 + b10, 1/2) <= min))``
+    (1 when there is no discordant task). Returns ``n``, ``b01``, ``b10``, the difference
+    of success rates ``a - b`` and ``p_value``.
+    """
+    a = np.asarray(success_a, dtype=bool)
+    b = np.asarray(success_b, dtype=bool)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"need two (n,) success vectors on the same tasks, got {a.shape} "
+                         f"and {b.shape}")
+    b01 = int(np.sum(~a & b))
+    b10 = int(np.sum(a & ~b))
+    m = b01 + b10
+    p = 1.0 if m == 0 else float(min(1.0, 2.0 * sps.binom.cdf(min(b01, b10), m, 0.5)))
+    n = int(a.size)
+    return {"n": n, "b01": b01, "b10": b10,
+            "rate_diff": float((a.sum() - b.sum()) / n) if n else float("nan"),
+            "p_value": p}
+
+
 def pair_rng(seed: int, model_a: str, model_b: str) -> np.random.Generator:
     """Generator for the pair ``(model_a, model_b)``, independent of the other models."""
     keys = [zlib.crc32(model_a.encode()), zlib.crc32(model_b.encode())]

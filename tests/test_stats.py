@@ -263,3 +263,24 @@ def test_separation_sentence_lists_separated_pairs_first() -> None:
     assert text.index("dkn > combined") < text.index("rbf and dkn are not separated")
     assert "contain" in text and "95% t with seed variance [" in text and text.endswith(").")
     assert s.separation_sentence([], "h = 10") == "At h = 10: no model pairs to compare."
+
+
+def test_exact_mcnemar_counts_only_discordant_tasks() -> None:
+    # 10 tasks: both succeed on 4, both fail on 2, a alone on 0, b alone on 4
+    a = [True] * 4 + [False] * 2 + [False] * 4
+    b = [True] * 4 + [False] * 2 + [True] * 4
+    out = s.exact_mcnemar(a, b)
+    assert (out["b01"], out["b10"], out["n"]) == (4, 0, 10)
+    assert out["rate_diff"] == pytest.approx(-0.4)
+    assert out["p_value"] == pytest.approx(2 * 0.5**4)  # both-sided binomial, 4 of 4
+    assert s.exact_mcnemar(a, a)["p_value"] == 1.0
+    with pytest.raises(ValueError, match="same tasks"):
+        s.exact_mcnemar(a, b[:3])
+
+
+def test_wilson_and_mean_interval() -> None:
+    low, high = s.wilson_interval(8, 8, 0.95)
+    assert high == 1.0 and 0.6 < low < 0.7
+    assert all(np.isnan(s.wilson_interval(0, 0, 0.95)))
+    iv = s.mean_interval(np.array([1.0, 2.0, 3.0]), 0.95)
+    assert iv["mean"] == 2.0 and iv["low"] < 2.0 < iv["high"]

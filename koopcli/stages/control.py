@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from koopcli.control import PID, BlockNMPC, MPCWeights, run_many, tune_pid
 from koopcli.control.closed_loop import ClosedLoopRun
@@ -52,12 +51,13 @@ from koopcli.io.artefacts import (  # noqa: F401 - path helpers re-exported for 
     write_timing,
 )
 from koopcli.io.store import write_file_atomic, write_group
-from koopcli.metrics import json_safe, t_interval
+from koopcli.metrics import json_safe
 from koopcli.models import LinearKoopman
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import rng_for
 from koopcli.stages.freshness import check_model, check_trajectories
+from koopcli.stats import mean_interval, wilson_interval  # noqa: F401 - wilson re-exported
 from koopcli.systems.block import SlidingBlock
 
 CONTROLLERS: dict[str, str] = {
@@ -187,23 +187,6 @@ class _Recorder:
 # --- metrics -----------------------------------------------------------------------------
 
 
-def wilson_interval(k: int, n: int, confidence: float) -> tuple[float, float]:
-    """Wilson score interval of a proportion ``k / n``."""
-    if n == 0:
-        return float("nan"), float("nan")
-    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z / denom * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
-
-
-def _mean_interval(values: np.ndarray, confidence: float) -> dict[str, float]:
-    iv = t_interval(np.asarray(values, float), confidence)
-    return {"mean": float(iv.mean), "low": float(iv.low), "high": float(iv.high)}
-
-
 def per_task(runs: Sequence[ClosedLoopRun], u_max: float, cfg: ControlConfig
              ) -> list[dict[str, Any]]:
     out = []
@@ -225,8 +208,8 @@ def subset_summary(tasks: list[dict[str, Any]], confidence: float) -> dict[str, 
     median = float(np.median(settle)) if n else float("nan")
     return {
         "n_tasks": n,
-        "rms_error": _mean_interval(np.array([t["rms_error"] for t in tasks]), confidence),
-        "final_error": _mean_interval(np.array([t["final_error"] for t in tasks]),
+        "rms_error": mean_interval(np.array([t["rms_error"] for t in tasks]), confidence),
+        "final_error": mean_interval(np.array([t["final_error"] for t in tasks]),
                                       confidence),
         "settle_time_median": median if np.isfinite(median) else None,
         "n_settled": int(np.isfinite(settle).sum()),

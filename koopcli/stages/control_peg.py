@@ -51,15 +51,14 @@ from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import int_seed_for, rng_for
 from koopcli.stages.control import (
-    _mean_interval,
     controller_name,
     load_models,
     mpc_label,
     open_loop_error,
     solve_time_summary,
-    wilson_interval,
 )
 from koopcli.stages.freshness import check_trajectories
+from koopcli.stats import mean_interval, wilson_interval
 
 LABELS = {
     "passive": "No force (passive drop)",
@@ -111,10 +110,10 @@ def summary(tasks: list[dict[str, Any]], confidence: float) -> dict[str, Any]:
         "success": rate(counts["inserted"]),
         "wedged": rate(counts["wedged"]),
         "time_to_insert_s": {"median": float(np.median(tti)) if tti.size else None,
-                             **(_mean_interval(tti, confidence) if tti.size > 1 else {})},
+                             **(mean_interval(tti, confidence) if tti.size > 1 else {})},
         "peak_contact_force_n": {"median": float(np.median(force)) if force.size else None,
                                  "max": float(force.max()) if force.size else None,
-                                 **(_mean_interval(force, confidence)
+                                 **(mean_interval(force, confidence)
                                     if force.size > 1 else {})},
         "violations": int(sum(t["violations"] for t in tasks)),
         "steps_not_solved": int(sum(t["steps_not_solved"] for t in tasks)),
