@@ -24,10 +24,10 @@ import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from koopcli.control.peg import PegPlant, PegTask, draw_starts, run_lockstep  # noqa: E402
 
 from koopcli.control import MPCWeights, run_many, tracking_metrics  # noqa: E402
 from koopcli.control.mpc import mpc_for  # noqa: E402
-from koopcli.control.peg import PegPlant, PegTask, draw_starts, run_lockstep  # noqa: E402
 from koopcli.io.artefacts import model_path, read_model  # noqa: E402
 from koopcli.params import load_params  # noqa: E402
 from koopcli.seeding import rng_for  # noqa: E402

@@ -7,7 +7,6 @@ import pytest
 
 from koopcli.control import (
     PID,
-    BlockNMPC,
     KoopmanMPC,
     MPCWeights,
     PIDGains,
@@ -22,6 +21,7 @@ from koopcli.models import LinearKoopman
 from koopcli.observables import state_lift
 from koopcli.observables.identity import IdentityLift
 from koopcli.systems.block import BlockConfig, SlidingBlock, random_excitation
+from koopcli.systems.block.nmpc import BlockNMPC
 
 PAPER = dict(breakaway_force=4.905, coulomb_force=3.924)
 

@@ -75,6 +75,21 @@ def test_artefacts_and_metrics(control_study: tuple[Path, Path]) -> None:
         assert block["subsets"]["all"]["violations"] == 0
     assert m["models"]["rbf"]["open_loop"]["rms_x_to_horizon_m"] > 0
     assert m["models"]["rbf"]["n_lift"] == 15 and m["models"]["dmd"]["n_lift"] == 3
+    assert m["task"] == "block" and m["schema_version"] == 1
+    assert m["order"] == ["koopman_mpc_rbf", "koopman_mpc_dmd", "pid", "nmpc"]
+    family = m["comparisons"]["family"]
+    assert [(c["a"], c["b"], c["contrast"]) for c in family] == [
+        ("koopman_mpc_rbf", "nmpc", "vs ceiling"), ("koopman_mpc_rbf", "pid", "vs best baseline"),
+        ("koopman_mpc_dmd", "nmpc", "vs ceiling"), ("koopman_mpc_dmd", "pid", "vs best baseline"),
+        ("koopman_mpc_dmd", "koopman_mpc_rbf", "yardstick vs best lifted")]
+    for c in family:  # dmd (no lift) against rbf: Holm over the five
+        assert c["n"] == 4 and c["family_size"] == 5 and c["p_value"] <= c["p_holm"] <= 1
+    assert len(m["comparisons"]["all_pairs"]) == 6
+    from koopcli.control_schema import load_control_metrics
+
+    typed = load_control_metrics(data / "block" / "control_metrics.json")
+    assert typed.ceiling() == "nmpc" and typed.names("model") == m["order"][:2]
+    assert typed.headline()[2].startswith("pid success ") and " mm" in typed.headline()[2]
     assert "median_s" not in json.dumps(m)  # no wall times in a DVC output
     timing = json.loads((data / "block" / "timing" / "control.json").read_text())
     assert timing["solve_times"]["koopman_mpc_rbf"]["median_s"] > 0
@@ -156,31 +171,40 @@ def test_no_control_block_is_a_params_error(control_study: tuple[Path, Path],
     assert "control.block: missing" in result.stderr
 
 
+def _section(params: Path, data: Path) -> tuple[str, int]:
+    """The control section of entry ``block`` as Markdown, and its figure count."""
+    from koopcli.params import load_params
+    from koopcli.report.control import control_section
+    from koopcli.report.document import Document
+
+    doc = Document("t")
+    control_section(doc, load_params(params), data, "block")
+    return doc.to_markdown(), doc.n_figures
+
+
 def test_report_shows_the_section(control_study: tuple[Path, Path], tmp_path: Path) -> None:
     params, data = control_study
-    result = koop("report", "--params", params, "--data-dir", data, "--out-dir", tmp_path)
-    assert result.exit_code == 0, result.output
-    md = (tmp_path / "report.md").read_text()
+    md, n_figures = _section(params, data)
     assert "Control through contact" in md
     assert "Koopman MPC (rbf, OSQP)" in md and "NMPC (true model, L-BFGS-B)" in md
     assert "Koopman MPC (dmd, OSQP)" in md
-    assert "Wilson" in md
-    html = (tmp_path / "report.html").read_text()
-    assert html.count("data:image/png;base64,") >= 2
+    assert "Wilson" in md and "stale" not in md
+    assert "McNemar" in md and "vs ceiling" in md  # the paired comparisons close it
+    assert n_figures == 2  # x(t) traces and the solve times
     # without the timing file the section says so instead of inventing numbers
     copy = tmp_path / "data"
     shutil.copytree(data, copy)
     (copy / "block" / "timing" / "control.json").unlink()
-    result = koop("report", "--params", params, "--data-dir", copy, "--out-dir", tmp_path / "r")
-    assert result.exit_code == 0, result.output
-    assert "Solve times not recorded on this machine" in (tmp_path / "r" / "report.md").read_text()
+    md, n_figures = _section(params, copy)
+    assert "Solve times not recorded on this machine" in md and n_figures == 1
 
 
 def test_wilson_interval_and_task_draws() -> None:
     import numpy as np
 
     from koopcli.control.config import ControlConfig
-    from koopcli.stages.control import draw_tasks, wilson_interval
+    from koopcli.stats import wilson_interval
+    from koopcli.systems.block.tracking import draw_tasks
 
     low, high = wilson_interval(8, 8, 0.95)
     assert high == 1.0 and low == pytest.approx(0.6756, abs=1e-4)  # z^2/(n+z^2)
@@ -207,8 +231,49 @@ def test_report_marks_control_stale_after_a_model_is_retrained(
                   "--data-dir", copy)
     assert result.exit_code == 0, result.output
     # the original params again: the model on disk is not the one control planned with
-    result = koop("report", "--params", params, "--data-dir", copy, "--out-dir",
-                  tmp_path / "r")
-    assert result.exit_code == 0, result.output
-    md = (tmp_path / "r" / "report.md").read_text()
+    md, _ = _section(params, copy)
     assert "Control results are stale (made with another rbf model" in md
+
+
+def test_a_registered_controller_joins_the_block_task(control_study: tuple[Path, Path],
+                                                      tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """One module (tests/test_control_registry.py's ``BangKind``) and one registry line: the
+    block's stage runs it beside the others, and the others' results do not move."""
+    import koopcli.control.controllers as controllers
+    from koopcli.registry import Registry
+
+    monkeypatch.setattr(controllers, "CONTROLLERS", controllers.CONTROLLERS | Registry(
+        {"bang": "tests.test_control_registry:BangKind"}))
+    params, data = control_study
+    out, metrics = tmp_path / "control", tmp_path / "control_metrics.json"
+    result = koop("control", "-s", "block", "--params", params, "--data-dir", data,
+                  "--out-dir", out, "--metrics", metrics)
+    assert result.exit_code == 0, result.output
+    m = json.loads(metrics.read_text())
+    before = json.loads((data / "block" / "control_metrics.json").read_text())
+    assert m["order"] == [*before["order"], "bang"] and (out / "bang.zarr").is_file()
+    assert m["controllers"]["bang"]["label"] == "Bang (saturated PD)"
+    for name in before["order"]:
+        assert m["controllers"][name] == before["controllers"][name]
+    assert any(c["a"] == "bang" or c["b"] == "bang" for c in m["comparisons"]["all_pairs"])
+
+
+def test_the_schema_refuses_drift_and_files_from_before_it(control_study: tuple[Path, Path]
+                                                          ) -> None:
+    import copy
+
+    from koopcli.control_schema import parse_control_metrics
+    from koopcli.errors import ArtefactError
+
+    _, data = control_study
+    m = json.loads((data / "block" / "control_metrics.json").read_text())
+    assert parse_control_metrics(m).pid.kp in TINY_CONTROL["pid_kp"]
+    drift = copy.deepcopy(m)
+    drift["controllers"]["pid"]["per_task"][0]["rms"] = 0.1  # a renamed field
+    with pytest.raises(ArtefactError, match=r"controllers\.pid\.per_task\.0\.rms"):
+        parse_control_metrics(drift)
+    before = {k: v for k, v in m.items() if k not in ("schema_version", "comparisons", "task",
+                                                      "order")}
+    with pytest.raises(ArtefactError, match="rerun `koop control`"):
+        parse_control_metrics(before)

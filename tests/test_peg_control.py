@@ -11,21 +11,17 @@ import pytest
 
 from koopcli.control.config import PegControlConfig
 from koopcli.control.mpc import KoopmanMPC, MPCWeights
-from koopcli.control.peg import (
-    CompliantPD,
-    Passive,
-    PDGains,
-    PegMPPI,
-    PegPlant,
-    PegTask,
-    draw_starts,
-    run_lockstep,
-    run_metrics,
-)
+from koopcli.control.passive import Passive
 from koopcli.errors import ParamsError
 from koopcli.models.base import LinearKoopman
 from koopcli.observables import state_lift
 from koopcli.params import load_params
+from koopcli.systems.peg.closed_loop import run_lockstep, run_metrics
+from koopcli.systems.peg.insertion_rules import InsertionRules as PegTask
+from koopcli.systems.peg.insertion_rules import draw_starts
+from koopcli.systems.peg.mppi import PegMPPI
+from koopcli.systems.peg.pd import CompliantPD, PDGains
+from koopcli.systems.peg.plant import PegPlant
 from koopcli.systems.peg.system import Peg, PegConfig
 from koopcli.systems.peg.task import depth_below_c
 
@@ -108,7 +104,7 @@ def test_free_flight_step_is_ballistic_under_the_force(peg: Peg, plant: PegPlant
 def test_passive_upright_drop_on_the_axis_falls_straight_in(
         peg: Peg, plant: PegPlant, task: PegTask) -> None:
     h = 5e-3
-    run = run_lockstep(plant, [Passive()], _upright(peg, 0.0, h)[None], task, 400)[0]
+    run = run_lockstep(plant, [Passive(2)], _upright(peg, 0.0, h)[None], task, 400)[0]
     assert run.outcome == "inserted"
     fall = h + peg.geometry.chamfer_depth + 8e-3
     t_exact = math.sqrt(2 * fall / peg.config.gravity)
@@ -131,7 +127,7 @@ def test_violations_count_forces_beyond_the_bounds(
         def control(self, x: np.ndarray, target: np.ndarray) -> np.ndarray:
             return np.array([0.0, 0.6])
 
-    run = run_lockstep(plant, [TooStrong()], _upright(peg, 0.0, 5e-3)[None], task, 10)[0]
+    run = run_lockstep(plant, [TooStrong(2)], _upright(peg, 0.0, 5e-3)[None], task, 10)[0]
     assert run_metrics(run, DT, U_MAX)["violations"] == 10
 
 
@@ -159,7 +155,7 @@ def test_koopman_mpc_centres_the_peg_in_flight(peg: Peg, plant: PegPlant, task: 
     mpc = KoopmanMPC(model, 20, w, U_MAX, max_iter=200)
     x0 = _upright(peg, 4e-3, 15e-3)[None]
     mpc_run = run_lockstep(plant, [mpc], x0, task, 30)[0]
-    free = run_lockstep(plant, [Passive()], x0, task, 30)[0]
+    free = run_lockstep(plant, [Passive(2)], x0, task, 30)[0]
     # 4 mm off with 15 ms to go: the exact model pushes at the bound, so the peg moves
     # (nearly) the bang-bang distance u_max t^2 / 2m while the passive peg stays put
     bang = 0.5 * U_MAX[0] / peg.config.peg_mass * (30 * DT) ** 2
@@ -213,5 +209,5 @@ def test_a_peg_control_typo_names_the_field(tmp_path) -> None:  # type: ignore[n
     raw["control"]["peg_u"]["horizn"] = 20
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(raw))
-    with pytest.raises(ParamsError, match=r"control\.peg_u\.horizn: Extra inputs"):
+    with pytest.raises(ParamsError, match=r"control\.peg_u\.horizn: "):
         load_params(path)

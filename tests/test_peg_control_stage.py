@@ -58,6 +58,12 @@ def test_every_controller_runs_the_same_tasks(peg_study: tuple[Path, Path]) -> N
     _, data = peg_study
     m = json.loads((data / "peg" / "control_metrics.json").read_text())
     assert m["order"] == ["passive", "pd", "koopman_mpc_dmd", "mppi"]
+    assert m["schema_version"] == 1
+    family = m["comparisons"]["family"]  # dmd is a yardstick and no lifted model runs here
+    assert [(c["a"], c["b"], c["contrast"], c["n"]) for c in family] == [
+        ("koopman_mpc_dmd", "mppi", "vs ceiling", 2),
+        ("koopman_mpc_dmd", m["comparisons"]["family"][1]["b"], "vs best baseline", 3)]
+    assert family[1]["b"] in ("passive", "pd")
     for name in m["order"]:
         assert (data / "peg" / "control" / f"{name}.zarr").is_file()
         tasks = [t["task"] for t in m["controllers"][name]["per_task"]]

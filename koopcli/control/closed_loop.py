@@ -33,6 +33,9 @@ class ClosedLoopRun:
     target: float
     failed: str = ""
     """Why the run stopped early (the plant failed), empty if it ran to the end."""
+    not_solved: int = 0
+    """Steps whose controller did not report ``last_status == "solved"`` (a capped or failed
+    QP, still applied); a controller without ``last_status`` always solves."""
 
 
 def run_closed_loop(
@@ -47,6 +50,7 @@ def run_closed_loop(
     hold ``u`` for ``dt`` s on ``plant``. The input is applied as returned (a controller
     that breaks its bounds shows up in the constraint metrics, it is not clipped here)."""
     controller.reset()
+    not_solved = 0
     x = np.empty((n_steps + 1, np.asarray(x0).size))
     u = np.full(n_steps, np.nan)
     solve = np.full(n_steps, np.nan)
@@ -56,13 +60,16 @@ def run_closed_loop(
         t0 = time.perf_counter()
         u[k] = float(controller.control(x[k], target))
         solve[k] = time.perf_counter() - t0
+        if getattr(controller, "last_status", "solved") != "solved":
+            not_solved += 1
         try:
             x[k + 1] = plant(x[k], u[k], dt)
         except Exception as err:  # the plant's error ends this run, not the benchmark
             failed = f"step {k}: {err}"
             x[k + 1 :] = np.nan
             break
-    return ClosedLoopRun(np.arange(n_steps + 1) * dt, x, u, solve, float(target), failed)
+    return ClosedLoopRun(np.arange(n_steps + 1) * dt, x, u, solve, float(target), failed,
+                         not_solved)
 
 
 def run_many(

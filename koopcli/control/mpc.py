@@ -18,37 +18,28 @@ With a dense ``K`` the equality block holds ``N n^2`` non-zeros, so it is only p
 small lifts; it is here as the check on the condensed form and for the benchmark.
 
 :class:`BilinearMPC` plans with a bilinear model (``+ sum_i u_i N_i z``) by linearised QPs
-about the shifted last plan, condensed the same way (:data:`MPCS` maps a model's ``kind``
-to its MPC, :func:`mpc_for` builds it).
+about the shifted last plan, condensed the same way. :class:`KoopmanMPCKind` and
+:class:`BilinearMPCKind` are their lines in :data:`koopcli.control.controllers.CONTROLLERS`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 from numba import njit
 
+from koopcli.control.controllers import ControllerKind, ControllerSpec, mpc_name, planner_for
+from koopcli.control.cost import MPCSetup, MPCWeights
 from koopcli.control.edmdc import controlled
 from koopcli.models.base import LinearKoopman
 
-
-@dataclass(frozen=True)
-class MPCWeights:
-    """Output weight ``Q`` (n_y, n_y), input weight ``R`` and input-rate weight ``R_d``
-    (n_u, n_u); ``y = C z`` (the state for models lifted with the state first)."""
-
-    Q: np.ndarray
-    R: np.ndarray
-    R_d: np.ndarray
-
-    @classmethod
-    def diagonal(cls, q: list[float], r: float, r_d: float = 0.0, n_u: int = 1) -> MPCWeights:
-        return cls(np.diag(np.asarray(q, float)), r * np.eye(n_u), r_d * np.eye(n_u))
+__all__ = ["BilinearMPC", "BilinearMPCKind", "KoopmanMPC", "KoopmanMPCKind", "MPCSetup",
+           "MPCWeights", "mpc_for"]
 
 
 def _solver_settings(eps: float, max_iter: int) -> dict:
@@ -359,19 +350,57 @@ class BilinearMPC(KoopmanMPC):
         return float(u0[0]) if self.m == 1 else u0
 
 
-MPCS = {"linear": KoopmanMPC, "bilinear": BilinearMPC}
-"""A model's ``kind`` -> the MPC that plans with it."""
+class KoopmanMPCKind(ControllerKind):
+    """One :class:`KoopmanMPC` per linear model of the task (``z+ = K z + B u``)."""
+
+    kind: ClassVar[str] = "koopman_mpc"
+    role: ClassVar[str] = "model"
+    plans_with: ClassVar[str | None] = "linear"
+    method: ClassVar[str] = "OSQP"
+    """How the report names the solver: ``Koopman MPC (<model>, <method>)``."""
+
+    @classmethod
+    def build(cls, model: LinearKoopman, setup: MPCSetup) -> KoopmanMPC:
+        return KoopmanMPC(model, setup.horizon, setup.weights, setup.u_max, eps=setup.eps,
+                          max_iter=setup.max_iter)
+
+    @classmethod
+    def offers(cls, task: Any, models: Mapping[str, Any]) -> list[ControllerSpec]:
+        from koopcli.models import MODELS
+
+        mine = [n for n, m in models.items() if getattr(m, "kind", "linear") == cls.plans_with]
+        if not mine:
+            return []
+        setup = task.mpc()
+
+        def make(model: Any) -> Any:
+            return lambda: cls.build(model, setup)
+
+        return [ControllerSpec(mpc_name(n), cls.kind, cls.role,
+                               f"Koopman MPC ({n}, {cls.method})",
+                               MODELS[n].colour if n in MODELS else cls.colour,
+                               make(models[n]), model=n) for n in mine]
+
+
+class BilinearMPCKind(KoopmanMPCKind):
+    """One :class:`BilinearMPC` per bilinear model of the task (``<base>_bl``)."""
+
+    kind: ClassVar[str] = "bilinear_mpc"
+    plans_with: ClassVar[str | None] = "bilinear"
+    method: ClassVar[str] = "bilinear SQP, OSQP"
+
+    @classmethod
+    def build(cls, model: LinearKoopman, setup: MPCSetup) -> KoopmanMPC:
+        return BilinearMPC(model, setup.horizon, setup.weights, setup.u_max,
+                           sqp_iterations=setup.sqp_iterations, eps=setup.eps,
+                           max_iter=setup.max_iter)
 
 
 def mpc_for(model: LinearKoopman, horizon: int, weights: MPCWeights,
             u_max: float | np.ndarray, *, eps: float, max_iter: int,
             sqp_iterations: int) -> KoopmanMPC:
-    """The MPC of ``model``'s kind (:data:`MPCS`): one condensed QP for a linear model,
-    ``sqp_iterations`` linearised QPs per step for a bilinear one."""
-    kind = getattr(model, "kind", "linear")
-    if kind not in MPCS:
-        raise ValueError(f"no MPC plans with a {kind!r} model ({', '.join(MPCS)})")
-    if kind == "bilinear":
-        return BilinearMPC(model, horizon, weights, u_max, sqp_iterations=sqp_iterations,
-                           eps=eps, max_iter=max_iter)
-    return KoopmanMPC(model, horizon, weights, u_max, eps=eps, max_iter=max_iter)
+    """The MPC that plans with ``model``'s kind (the registry's planner for it): one condensed
+    QP for a linear model, ``sqp_iterations`` linearised QPs per step for a bilinear one."""
+    kind = planner_for(getattr(model, "kind", "linear"))
+    return kind.build(model, MPCSetup(weights, horizon, u_max, eps, max_iter,  # type: ignore[attr-defined]
+                                      sqp_iterations))

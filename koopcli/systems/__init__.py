@@ -1,8 +1,10 @@
-"""Dynamical systems, one module each, looked up by name in ``SYSTEMS``.
+"""Dynamical systems, one module each, looked up by name in ``SYSTEMS``, and the control
+tasks they provide, in ``TASKS``.
 
-Each line names where the system's class lives; the module is imported on lookup, so a
-stage of the block never loads the peg's compiled kernels. A new system is one module and
-one line here.
+Each line names where the system's class (or task's) lives; the module is imported on
+lookup, so a stage of the block never loads the peg's compiled kernels. A new system is one
+module and one line here; a new control task is a module in its system's folder and one
+line in ``TASKS``.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 from koopcli.registry import Registry
 
 if TYPE_CHECKING:
+    from koopcli.control.task import ControlTask
     from koopcli.systems.base import System
 
 SYSTEMS: Registry[type[System]] = Registry({
@@ -27,6 +30,14 @@ imports them (``koopcli.systems.recorded.importer``); they draw no initial state
 MODULES: Registry[type[System]] = SYSTEMS | RECORDED
 """Every module a study entry may name (``systems: {<entry>: <module>}``)."""
 
+TASKS: Registry[type[ControlTask]] = Registry({
+    "block": "koopcli.systems.block.tracking:TrackingTask",
+    "peg": "koopcli.systems.peg.insertion:InsertionTask",
+})
+"""Control tasks by name (``control.<entry>.task``); each class names the system module it
+runs on (``ControlTask.system``). Its module is imported to validate the params, so it keeps
+its plant and planners in modules it imports where it uses them."""
+
 _BASE = ("SimulationConfig", "SimulationResult", "System")
 
 
@@ -38,6 +49,15 @@ def get_system(name: str) -> type[System]:
         raise KeyError(f"unknown system {name!r}; choose one of {sorted(MODULES)}") from None
 
 
+def get_task(name: str) -> type[ControlTask]:
+    """The control task registered as ``name``; the error lists the valid names."""
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise KeyError(f"unknown control task {name!r}; choose one of {sorted(TASKS)}"
+                       ) from None
+
+
 def __getattr__(name: str) -> Any:
     if name in _BASE:
         from koopcli.systems import base
@@ -46,5 +66,5 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'koopcli.systems' has no attribute {name!r}")
 
 
-__all__ = ["MODULES", "RECORDED", "SYSTEMS", "SimulationConfig", "SimulationResult", "System",
-           "get_system"]
+__all__ = ["MODULES", "RECORDED", "SYSTEMS", "TASKS", "SimulationConfig", "SimulationResult",
+           "System", "get_system", "get_task"]

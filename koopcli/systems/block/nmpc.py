@@ -1,4 +1,5 @@
-"""Nonlinear MPC on the true block model: the accuracy reference for Koopman MPC.
+"""Nonlinear MPC on the true block model: the tracking task's ceiling, the accuracy reference
+for Koopman MPC.
 
 Single shooting over ``N`` control intervals of ``dt``: the true ODE (spring, eq. (6)
 Stribeck friction, force ``u``) is integrated by ``n_sub`` classical RK4 sub-steps per
