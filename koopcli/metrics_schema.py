@@ -22,6 +22,14 @@ from koopcli.params import EvaluateConfig
 TO_END = "to_end"
 """Horizon key of the error up to each drop's ``eval_end`` (as in ``stages.evaluate``)."""
 
+PAPER_ORDER = ("combined", "dkn", "rbf")
+"""The paper's ordering on the peg (sec. V-C, Fig. 7): combined < DKN < RBF. Its adjacent
+pairs are primary comparisons (``stages.evaluate.primary_pairs``)."""
+
+QUESTIONS = ("ordering", "refinement", "yardstick")
+"""Why a pair is primary: the paper's ordering, a multi-step fit against its base, the best
+Koopman model against a yardstick."""
+
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -103,6 +111,11 @@ class ModelMetrics(_Strict):
     # only for models with a spectrum (not knn)
     spectral_radius: float | None = None
     n_eig_outside_unit_circle: int | None = None
+    pose_error: dict[str, Interval] | None = None
+    """Pose state -> RMS error from rest in its display unit (``pose_units``) over steps
+    1..eval_end (the steps of ``pose_nrmse["to_end"]``), intervals as ``pose_nrmse``'s
+    (diverged drops capped, two-level with several seeds); ``pose_rmse`` is the same RMS with
+    the t interval over drops. None in metrics written before it."""
 
     def headline(self, metric: str = "pose_nrmse", horizon: str = TO_END) -> Interval:
         """The interval of ``metric`` (``pose_nrmse`` or ``nrmse``) at ``horizon``."""
@@ -138,6 +151,27 @@ class Comparison(_Strict):
     n_seeds_b: int = 0
     n_diverged_a: int = 0
     n_diverged_b: int = 0
+    # issue 32: numerical tolerance, primary family, drop-level verdict; the defaults mean
+    # "not recorded" (metrics written before them still load)
+    primary: bool = False
+    """In the primary family of its horizon (Holm within it); False: secondary evidence
+    (``exploratory``) or a record from before primary families."""
+    question: Literal["ordering", "refinement", "yardstick"] | None = None
+    """Why the pair is primary (:data:`QUESTIONS`); None for the secondary pairs."""
+    tolerance: float | None = None
+    """Absolute numerical tolerance, ``stats.EQUAL_RTOL`` x the larger mean error."""
+    equal: bool = False
+    """``|mean| <= tolerance``: equal, never separated (``verdict`` "equal")."""
+    equal_every_drop: bool = False
+    """Every per-drop difference within the tolerance (a refinement that returned its base)."""
+    drop_t_low: float | None = None
+    drop_t_high: float | None = None
+    drop_df: float | None = None
+    drop_p_value: float | None = None
+    drop_p_holm: float | None = None
+    """The paired t over drops of the seed-mean errors (seed variance left out), Holm over
+    the same family as ``p_holm``."""
+    drop_separated: bool = False
 
 
 class MeasuredModel(_Strict):
@@ -145,6 +179,10 @@ class MeasuredModel(_Strict):
     start, per drop the mean over its starts, over the drops the horizon covers."""
 
     pose_nrmse: dict[str, Interval]
+    pose_error: dict[str, dict[str, Interval]] | None = None
+    """Horizon -> pose state -> RMS error in the state's display unit (``pose_units``) over
+    steps 1..h, per drop the mean over its starts; intervals as ``pose_nrmse``'s. None in
+    metrics written before it."""
 
 
 class Measured(_Strict):
@@ -169,9 +207,11 @@ class Measured(_Strict):
                 raise ValueError(f"measured.{table} has horizons {sorted(getattr(self, table))}"
                                  f", not the {sorted(keys)} of `measured.horizons`")
         for name, model in self.models.items():
-            if set(model.pose_nrmse) != keys:
-                raise ValueError(f"measured.models.{name}.pose_nrmse has horizons "
-                                 f"{sorted(model.pose_nrmse)}, not {sorted(keys)}")
+            for table in ("pose_nrmse", "pose_error"):
+                got = getattr(model, table)
+                if got is not None and set(got) != keys:
+                    raise ValueError(f"measured.models.{name}.{table} has horizons "
+                                     f"{sorted(got)}, not {sorted(keys)}")
         return self
 
 
@@ -243,6 +283,16 @@ class Metrics(_Strict):
             if set(model.pose_rmse) != set(self.pose_states):
                 raise ValueError(f"models.{name}.pose_rmse has states {sorted(model.pose_rmse)}"
                                  f", not the pose_states {self.pose_states}")
+            if model.pose_error is not None and set(model.pose_error) != set(self.pose_states):
+                raise ValueError(f"models.{name}.pose_error has states "
+                                 f"{sorted(model.pose_error)}, not the pose_states "
+                                 f"{self.pose_states}")
+            measured = self.measured.models[name].pose_error or {}
+            for key, states in measured.items():
+                if set(states) != set(self.pose_states):
+                    raise ValueError(f"measured.models.{name}.pose_error.{key} has states "
+                                     f"{sorted(states)}, not the pose_states "
+                                     f"{self.pose_states}")
         return self
 
 

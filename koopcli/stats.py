@@ -27,10 +27,11 @@ Intervals of ``mean(d)``, with ``d_k`` = (seed mean of ``err_a[:, k]``) - (seed 
   makes up for the few seeds, which a percentile bootstrap over 3 seeds understates.
 
 ``p_value`` is the two-sided p of the same t statistic, so the t interval excludes 0 exactly
-when ``p_value < 1 - confidence``. :func:`compare_all` treats the pairs it is given (one
-horizon) as one family and adjusts with Holm's step-down method (``p_holm``; with a declared
-``primary`` set, Holm runs within it and separately over the rest, marked exploratory). A
-pair is *separated* when ``p_holm < 1 - confidence`` and both unadjusted intervals exclude 0;
+when ``p_value < 1 - confidence`` (outside the numerical tolerance, below).
+:func:`compare_all` treats the pairs it is given (one horizon) as one family and adjusts with
+Holm's step-down method (``p_holm``; with a declared ``primary`` set, Holm runs within it and
+separately over the rest, marked exploratory). A pair is *separated* when it is not ``equal``
+(below), ``p_holm < 1 - confidence`` and both unadjusted intervals exclude 0;
 ``separated_unadjusted`` is the same test with the raw p.
 
 Seeds. ``seeds_sampled`` is True only when both models have at least two seeds: with one seed
@@ -39,6 +40,24 @@ networks, not for the training procedure, and the words say "seeds not sampled".
 rule "every seed pair agrees on the sign" is no longer a criterion: for one seed per model it
 cannot fail, and for several seeds the two-level interval already weighs the seed spread (and
 has a stated error rate, which the sign rule has not). ``seed_diffs`` is still recorded.
+
+Numerical tolerance. Two models whose errors differ by floating-point noise are *equal*, never
+separated: with ``scale = max(|mean err_a|, |mean err_b|)`` (the models' mean errors over the
+drops scored) and ``tolerance = rtol * scale`` (``rtol`` = :data:`EQUAL_RTOL` = 1e-9 by
+default), a pair is ``equal`` when ``|mean(d)| <= tolerance``; its p is 1 (the t test is not
+run on rounding error: a zero variance with a mean of 5e-15 would give p = 0) and its verdict
+``"equal"``. ``equal_every_drop`` says that every per-drop difference ``|d_k|`` is within the
+tolerance too: the two models made the same predictions to rounding (a refinement that
+returned its base). 1e-9 sits far above the rounding of a rollout (float64 eps 2.2e-16 grown
+over ~10^3 steps of a ~250-dimensional lift: ~1e-12 relative; the issue's case was 1e-13) and
+far below what a change of model or fit moves (percent-level differences).
+
+Drop level. Every pair also carries the paired t over drops of the seed-averaged differences
+alone (``drop_*``: variance ``var(d) / n``, ``df = n - 1``), Holm-adjusted in the same family.
+With one seed per model it is the t above. With several seeds it leaves out the seed variance:
+it holds for these trained models, not for the training procedure. :func:`few_seeds` marks the
+two-level pairs whose Welch-Satterthwaite df is below :data:`FEW_SEEDS_DF` (the seed term then
+dominates and the interval has little power): the report gives both verdicts there.
 """
 
 from __future__ import annotations
@@ -59,6 +78,17 @@ MAX_BOOT_ELEMENTS = 2**22
 DIVERGED = ("cap", "drop")
 """How non-finite per-drop errors are treated: scored by the cap, or the drop left out."""
 
+EQUAL_RTOL = 1e-9
+"""Relative numerical tolerance: ``|mean difference| <= EQUAL_RTOL * max(mean errors)`` is
+"equal" (see the module docstring)."""
+
+FEW_SEEDS_DF = 10.0
+"""A two-level pair with fewer degrees of freedom has few seeds (:func:`few_seeds`): its t
+quantile is above 2.23, the seed term dominates the interval."""
+
+VERDICTS = ("a < b", "a > b", "not separated", "equal")
+"""The values of :attr:`PairedDifference.verdict`."""
+
 
 @dataclass(frozen=True)
 class PairedDifference:
@@ -77,7 +107,15 @@ class PairedDifference:
     family of ``family_size`` pairs (``exploratory``: the family of pairs outside a declared
     primary set). ``separated``: ``p_holm < 1 - confidence`` and both intervals exclude 0;
     ``separated_unadjusted``: the same with ``p_value``. ``seeds_sampled``: both models have
-    at least two seeds (``n_seeds_a``, ``n_seeds_b``; 0 = not recorded).
+    at least two seeds (``n_seeds_a``, ``n_seeds_b``; 0 = not recorded). ``primary``: the pair
+    belongs to a declared primary family.
+
+    ``tolerance`` is the absolute numerical tolerance ``rtol * max(|mean err_a|, |mean
+    err_b|)``; ``equal``: ``|mean| <= tolerance`` (then ``p_value`` is 1, never separated, the
+    verdict ``"equal"``); ``equal_every_drop``: every per-drop difference is within it too.
+    ``drop_t_low``/``drop_t_high``/``drop_df``/``drop_p_value`` are the paired t over drops of
+    the seed-averaged differences alone, ``drop_p_holm`` its Holm adjustment in the same
+    family and ``drop_separated`` its verdict (as ``separated``, with the t interval only).
 
     The fields after ``confidence`` have defaults so records written before they existed
     still load; their defaults mean "not recorded".
@@ -106,6 +144,16 @@ class PairedDifference:
     n_seeds_b: int = 0
     n_diverged_a: int = 0
     n_diverged_b: int = 0
+    primary: bool = False
+    tolerance: float = float("nan")
+    equal: bool = False
+    equal_every_drop: bool = False
+    drop_t_low: float = float("nan")
+    drop_t_high: float = float("nan")
+    drop_df: float = float("nan")
+    drop_p_value: float = float("nan")
+    drop_p_holm: float = float("nan")
+    drop_separated: bool = False
 
     def to_dict(self) -> dict:
         """Plain JSON types; NaN and inf become None (JSON has neither)."""
@@ -288,13 +336,15 @@ def _seed_variance(err: np.ndarray) -> float:
 
 
 def _t_test(
-    mean: float, terms: Sequence[tuple[float, int]], confidence: float
+    mean: float, terms: Sequence[tuple[float, int]], confidence: float, tol: float = 0.0
 ) -> tuple[float, float, float, float]:
     """t interval and two-sided p of ``mean`` with variance ``sum(v)`` over ``(v, df)`` terms.
 
     Welch-Satterthwaite df over the terms with ``v > 0`` (that term's df when only one is);
     the first term's df when every variance is 0 (then the interval is the point and p is 0,
-    or 1 for a zero mean). Returns ``(low, high, p, df)``.
+    or 1 for a zero mean). A mean within the numerical tolerance, ``|mean| <= tol``, is not
+    tested: p is 1 (rounding error is no evidence, whatever its variance). Returns ``(low,
+    high, p, df)``.
     """
     var = sum(v for v, _ in terms)
     live = [(v, k) for v, k in terms if v > 0.0]
@@ -303,11 +353,26 @@ def _t_test(
     else:
         df = float((live or terms)[0][1])
     se = float(np.sqrt(var))
+    within = bool(abs(mean) <= tol)
     if se == 0.0:
-        return mean, mean, (1.0 if mean == 0.0 else 0.0), df
+        return mean, mean, (1.0 if mean == 0.0 or within else 0.0), df
     half = float(sps.t.ppf(0.5 + confidence / 2.0, df)) * se
-    p = float(2.0 * sps.t.sf(abs(mean) / se, df))
+    p = 1.0 if within else float(2.0 * sps.t.sf(abs(mean) / se, df))
     return mean - half, mean + half, p, df
+
+
+def numerical_tolerance(a: np.ndarray, b: np.ndarray, rtol: float = EQUAL_RTOL) -> float:
+    """``rtol * max(|mean a|, |mean b|)``: the absolute tolerance of a pair's difference.
+
+    ``a``, ``b`` finite ``(n_seeds, n_drops)`` errors on the same drops (at least one)."""
+    return float(rtol * max(abs(float(a.mean())), abs(float(b.mean()))))
+
+
+def few_seeds(diff: PairedDifference) -> bool:
+    """A two-level pair (a model with several seeds) whose t has fewer than
+    :data:`FEW_SEEDS_DF` degrees of freedom: the seed term dominates its interval."""
+    return bool(max(diff.n_seeds_a, diff.n_seeds_b) >= 2 and np.isfinite(diff.df)
+                and diff.df < FEW_SEEDS_DF)
 
 
 def _check_confidence(confidence: float, n_boot: int) -> None:
@@ -322,28 +387,39 @@ def _check_diverged(diverged: str) -> None:
         raise ValueError(f"diverged must be one of {list(DIVERGED)}, got {diverged!r}")
 
 
-def _verdict(separated: bool, mean: float) -> str:
+def _verdict(separated: bool, mean: float, equal: bool = False) -> str:
+    if equal:
+        return "equal"
     return ("a < b" if mean < 0 else "a > b") if separated else "not separated"
 
 
 def _intervals(
-    a: np.ndarray, b: np.ndarray, *, confidence: float, n_boot: int, rng: np.random.Generator
+    a: np.ndarray, b: np.ndarray, *, confidence: float, n_boot: int, rng: np.random.Generator,
+    tol: float = 0.0,
 ) -> tuple[float, float, float, float, float, float]:
     """``(t_low, t_high, p, df, boot_low, boot_high)`` of ``mean(d)``: one seed each, paired
-    over drops; otherwise two-level (see the module docstring). Finite inputs, >= 2 drops."""
+    over drops; otherwise two-level (see the module docstring). Finite inputs, >= 2 drops;
+    ``tol``: the numerical tolerance of the mean (p is 1 within it)."""
     n = a.shape[1]
     d = a.mean(axis=0) - b.mean(axis=0)
     mean = float(d.mean())
     if a.shape[0] == b.shape[0] == 1:
-        sem = float(d.std(ddof=1)) / np.sqrt(n)
-        t_low, t_high, p, df = _t_test(mean, [(sem * sem, n - 1)], confidence)
+        t_low, t_high, p, df = _drop_t(d, confidence, tol)
         boot = bootstrap_mean_interval(d, confidence=confidence, n_boot=n_boot, rng=rng)
         return t_low, t_high, p, df, *boot
     terms = [(float(d.var(ddof=1)) / n, n - 1)]
     terms += [(_seed_variance(m) / m.shape[0], m.shape[0] - 1) for m in (a, b) if m.shape[0] > 1]
-    t_low, t_high, p, df = _t_test(mean, terms, confidence)
+    t_low, t_high, p, df = _t_test(mean, terms, confidence, tol)
     reps = two_level_replicates([a, b], [1.0, -1.0], n_boot=n_boot, rng=rng)
     return t_low, t_high, p, df, *_percentiles(reps, confidence)
+
+
+def _drop_t(d: np.ndarray, confidence: float, tol: float) -> tuple[float, float, float, float]:
+    """The paired t over drops of the seed-averaged differences ``d`` (n >= 2,): ``(low,
+    high, p, df)``."""
+    n = d.shape[0]
+    sem = float(d.std(ddof=1)) / np.sqrt(n)
+    return _t_test(float(d.mean()), [(sem * sem, n - 1)], confidence, tol)
 
 
 def paired_difference(
@@ -357,6 +433,7 @@ def paired_difference(
     rng: np.random.Generator,
     diverged: str = "cap",
     n_diverged: tuple[int, int] | None = None,
+    rtol: float = EQUAL_RTOL,
 ) -> PairedDifference:
     """Compare two models on the same drops (a family of one: ``p_holm = p_value``).
 
@@ -379,6 +456,9 @@ def paired_difference(
     n_diverged
         Diverged-drop counts to record for ``(a, b)`` when the errors were capped upstream;
         None: counted from the inputs.
+    rtol
+        Relative numerical tolerance: ``|mean| <= rtol * max(|mean err_a|, |mean err_b|)``
+        is ``equal`` (module docstring).
 
     Returns
     -------
@@ -401,15 +481,22 @@ def paired_difference(
     n = int(keep.sum())
     n_a, n_b = a.shape[0], b.shape[0]
     nan = float("nan")
-    mean = t_low = t_high = boot_low = boot_high = p = df = nan
+    mean = t_low = t_high = boot_low = boot_high = p = df = tol = nan
+    drop_low = drop_high = drop_p = drop_df = nan
+    equal = every_drop = False
     seed_diffs = np.full(n_a * n_b, np.nan)
     if n >= 1:
         seed_diffs = seed_pair_means(a, b)
-        mean = float((a.mean(axis=0) - b.mean(axis=0)).mean())
+        d = a.mean(axis=0) - b.mean(axis=0)
+        mean = float(d.mean())
+        tol = numerical_tolerance(a, b, rtol)
+        equal = bool(abs(mean) <= tol)
+        every_drop = bool(np.all(np.abs(d) <= tol))
     if n >= 2:
         t_low, t_high, p, df, boot_low, boot_high = _intervals(
-            a, b, confidence=confidence, n_boot=n_boot, rng=rng
+            a, b, confidence=confidence, n_boot=n_boot, rng=rng, tol=tol
         )
+        drop_low, drop_high, drop_p, drop_df = _drop_t(d, confidence, tol)
     diff = PairedDifference(
         model_a=model_a,
         model_b=model_b,
@@ -430,22 +517,35 @@ def paired_difference(
         n_seeds_b=n_b,
         n_diverged_a=int(counts[0]),
         n_diverged_b=int(counts[1]),
+        tolerance=float(tol),
+        equal=equal,
+        equal_every_drop=every_drop,
+        drop_t_low=float(drop_low),
+        drop_t_high=float(drop_high),
+        drop_df=float(drop_df),
+        drop_p_value=float(drop_p),
     )
-    return _with_family(diff, p_holm=p, family_size=1, exploratory=False)
+    return _with_family(diff, p_holm=p, family_size=1, exploratory=False, drop_p_holm=drop_p)
 
 
 def _with_family(
-    diff: PairedDifference, *, p_holm: float, family_size: int, exploratory: bool
+    diff: PairedDifference, *, p_holm: float, family_size: int, exploratory: bool,
+    drop_p_holm: float = float("nan"), primary: bool | None = None,
 ) -> PairedDifference:
-    """``diff`` with its family's adjusted p and the verdicts that follow from it."""
+    """``diff`` with its family's adjusted p (and drop-level p) and the verdicts that follow
+    from them; an ``equal`` pair is never separated."""
     alpha = 1.0 - diff.confidence
     intervals = (
         diff.n_drops >= 2
+        and not diff.equal
         and excludes_zero(diff.t_low, diff.t_high)
         and excludes_zero(diff.boot_low, diff.boot_high)
     )
     unadjusted = bool(intervals and diff.p_value < alpha)
     separated = bool(intervals and p_holm < alpha)
+    drop_separated = bool(diff.n_drops >= 2 and not diff.equal
+                          and excludes_zero(diff.drop_t_low, diff.drop_t_high)
+                          and drop_p_holm < alpha)
     return replace(
         diff,
         p_holm=float(p_holm),
@@ -453,7 +553,10 @@ def _with_family(
         exploratory=bool(exploratory),
         separated_unadjusted=unadjusted,
         separated=separated,
-        verdict=_verdict(separated, diff.mean),
+        verdict=_verdict(separated, diff.mean, diff.equal),
+        drop_p_holm=float(drop_p_holm),
+        drop_separated=drop_separated,
+        primary=diff.primary if primary is None else bool(primary),
     )
 
 
@@ -477,13 +580,16 @@ def holm_adjust(p_values: Iterable[float]) -> np.ndarray:
 
 
 def adjust_family(
-    diffs: Sequence[PairedDifference], *, exploratory: bool = False
+    diffs: Sequence[PairedDifference], *, exploratory: bool = False, primary: bool = False
 ) -> list[PairedDifference]:
-    """The pairs ``diffs`` as one family: Holm-adjusted p, ``family_size`` and the verdicts."""
+    """The pairs ``diffs`` as one family: Holm-adjusted p (and drop-level p), ``family_size``
+    and the verdicts; ``primary`` marks a declared primary family."""
     adjusted = holm_adjust(d.p_value for d in diffs)
+    drop_adjusted = holm_adjust(d.drop_p_value for d in diffs)
     return [
-        _with_family(d, p_holm=float(q), family_size=len(diffs), exploratory=exploratory)
-        for d, q in zip(diffs, adjusted, strict=True)
+        _with_family(d, p_holm=float(q), family_size=len(diffs), exploratory=exploratory,
+                     drop_p_holm=float(r), primary=primary)
+        for d, q, r in zip(diffs, adjusted, drop_adjusted, strict=True)
     ]
 
 
@@ -615,6 +721,7 @@ def compare_all(
     seed: int = 0,
     primary: Sequence[tuple[str, str]] | None = None,
     diverged: str = "cap",
+    rtol: float = EQUAL_RTOL,
 ) -> list[PairedDifference]:
     """Paired differences for every unordered pair of models, Holm-adjusted as one family.
 
@@ -635,11 +742,14 @@ def compare_all(
     diverged
         ``"cap"``: :func:`score_diverged` over the whole family first, so every pair is
         compared on all drops; ``"drop"``: each pair leaves out its non-finite drops.
+    rtol
+        Relative numerical tolerance of every pair (:func:`paired_difference`).
 
     Returns
     -------
     list of PairedDifference
-        In dict order, ``model_a`` before ``model_b``.
+        In dict order, ``model_a`` before ``model_b``; with ``primary``, its pairs have
+        ``primary`` True.
     """
     _check_diverged(diverged)
     pairs = list(combinations(errors, 2))
@@ -665,158 +775,15 @@ def compare_all(
             rng=pair_rng(seed, a, b),
             diverged=diverged,
             n_diverged=(counts[a], counts[b]),
+            rtol=rtol,
         )
         for a, b in pairs
     ]
     if primary is None:
         return adjust_family(raw)
     is_primary = [frozenset(pair) in wanted for pair in pairs]
-    first = iter(adjust_family([d for d, k in zip(raw, is_primary, strict=True) if k]))
+    first = iter(adjust_family([d for d, k in zip(raw, is_primary, strict=True) if k],
+                               primary=True))
     rest = iter(adjust_family([d for d, k in zip(raw, is_primary, strict=True) if not k],
                               exploratory=True))
     return [next(first) if k else next(rest) for k in is_primary]
-
-
-def _num(value: float) -> str:
-    return f"{value:.3g}" if np.isfinite(value) else "n/a"
-
-
-def _p(value: float) -> str:
-    return f"{value:.2g}" if np.isfinite(value) else "n/a"
-
-
-def _two_level(diff: PairedDifference) -> bool:
-    return max(diff.n_seeds_a, diff.n_seeds_b) >= 2
-
-
-def _interval_text(diff: PairedDifference) -> str:
-    level = f"{100 * diff.confidence:.3g}%"
-    if _two_level(diff):
-        return (
-            f"mean difference {_num(diff.mean)}, {level} t with seed variance "
-            f"[{_num(diff.t_low)}, {_num(diff.t_high)}] (df {_num(diff.df)}), "
-            f"seed-and-drop bootstrap [{_num(diff.boot_low)}, {_num(diff.boot_high)}]"
-        )
-    return (
-        f"mean difference {_num(diff.mean)}, {level} paired t "
-        f"[{_num(diff.t_low)}, {_num(diff.t_high)}], "
-        f"bootstrap [{_num(diff.boot_low)}, {_num(diff.boot_high)}]"
-    )
-
-
-def _family_text(diff: PairedDifference) -> str:
-    kind = " exploratory" if diff.exploratory else ""
-    return f"{diff.family_size}{kind} pair{'s' if diff.family_size != 1 else ''}"
-
-
-def _p_text(diff: PairedDifference) -> str:
-    """``p = .., Holm-adjusted .. over m pairs``; empty for records without a p."""
-    if not np.isfinite(diff.p_value):
-        return ""
-    if diff.family_size <= 1:
-        return f"p = {_p(diff.p_value)}"
-    return f"p = {_p(diff.p_value)}, Holm-adjusted {_p(diff.p_holm)} over {_family_text(diff)}"
-
-
-def seed_note(diff: PairedDifference) -> str:
-    """Whether the seeds were sampled, in words; empty for records without seed counts."""
-    if diff.n_seeds_a == 0 or diff.n_seeds_b == 0:
-        return ""
-    single = [name for name, k in ((diff.model_a, diff.n_seeds_a), (diff.model_b, diff.n_seeds_b))
-              if k < 2]
-    if len(single) == 2:
-        return "seeds not sampled (one each)"
-    if single:
-        return f"seeds of {single[0]} not sampled (one)"
-    return f"seeds sampled ({diff.n_seeds_a} and {diff.n_seeds_b})"
-
-
-def _diverged_text(diff: PairedDifference) -> str:
-    parts = [f"{name} diverged on {k} drop{'s' if k != 1 else ''}" for name, k in
-             ((diff.model_a, diff.n_diverged_a), (diff.model_b, diff.n_diverged_b)) if k]
-    return ", ".join(parts) + " (scored as the worst finite error)" if parts else ""
-
-
-def _holm_text(diff: PairedDifference) -> str:
-    return f"p = {_p(diff.p_value)}, adjusted {_p(diff.p_holm)} over {_family_text(diff)}"
-
-
-def _removed_by_holm(diff: PairedDifference) -> bool:
-    """Separated by the unadjusted test, not after Holm's adjustment."""
-    return diff.separated_unadjusted and not diff.separated
-
-
-def _unsampled(diff: PairedDifference) -> str:
-    """The seed note where the seeds were not sampled, else empty."""
-    return "" if diff.seeds_sampled else seed_note(diff)
-
-
-def _bare_reason(diff: PairedDifference) -> str:
-    """Why a pair is not separated, other than the Holm adjustment and the seeds."""
-    if diff.n_drops < 2:
-        return f"only {diff.n_drops} finite drop{'s' if diff.n_drops != 1 else ''}"
-    contains = [
-        name
-        for name, low, high in (
-            ("t", diff.t_low, diff.t_high),
-            ("bootstrap", diff.boot_low, diff.boot_high),
-        )
-        if not excludes_zero(low, high)
-    ]
-    if len(contains) == 2:
-        return "t and bootstrap intervals contain 0"
-    if contains:
-        return f"{contains[0]} interval contains 0"
-    if not np.isfinite(diff.p_value):
-        # a record from before issue 21, judged by the former seed-sign rule
-        seeds = np.asarray(diff.seed_diffs)
-        opposite = int(np.sum(np.sign(seeds) != np.sign(diff.mean)))
-        return (f"seeds disagree: {opposite} of {seeds.size} seed pairs have the opposite sign "
-                "or none")
-    return f"p = {_p(diff.p_value)} not below {_p(1.0 - diff.confidence)}"
-
-
-def not_separated_reason(diff: PairedDifference) -> str:
-    """Why a pair is not separated, in words (with "seeds not sampled" where so)."""
-    if _removed_by_holm(diff):
-        reason = f"not separated after Holm correction ({_holm_text(diff)})"
-    else:
-        reason = _bare_reason(diff)
-    return _join(reason, _unsampled(diff))
-
-
-def _join(*parts: str) -> str:
-    return "; ".join(p for p in parts if p)
-
-
-def _separated_clause(diff: PairedDifference) -> str:
-    sign = "<" if diff.mean < 0 else ">"
-    return (
-        f"{diff.model_a} {sign} {diff.model_b} ("
-        + _join(_interval_text(diff), _p_text(diff), seed_note(diff), _diverged_text(diff))
-        + ")"
-    )
-
-
-def _not_separated_clause(diff: PairedDifference) -> str:
-    head = f"{diff.model_a} and {diff.model_b} are not separated"
-    if _removed_by_holm(diff):
-        head, reason = f"{head} after Holm correction", _holm_text(diff)
-    else:
-        reason = _bare_reason(diff)
-    parts = _join(reason, _unsampled(diff), _interval_text(diff), _diverged_text(diff))
-    return f"{head} ({parts})"
-
-
-def separation_sentence(diffs: list[PairedDifference], label: str) -> str:
-    """One plain-English paragraph on which model pairs are separated at horizon ``label``.
-
-    Separated pairs come first (``a < b`` or ``a > b`` with both intervals, the raw and
-    Holm-adjusted p and whether the seeds were sampled), then the pairs that are not
-    separated with the reason.
-    """
-    if not diffs:
-        return f"At {label}: no model pairs to compare."
-    clauses = [_separated_clause(d) for d in diffs if d.separated]
-    clauses += [_not_separated_clause(d) for d in diffs if not d.separated]
-    return f"At {label}: " + "; ".join(clauses) + "."

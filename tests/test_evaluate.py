@@ -149,6 +149,41 @@ def test_exact_model_scores_zero_and_freeze_scores_by_hand(exact_study) -> None:
     assert "eig_real" in ev.models["dmd"]
 
 
+def test_pose_error_in_display_units_from_rest_and_measured(exact_study) -> None:
+    """The answers table's numbers (issue 32): each pose state's RMS in its display unit over
+    the headline's steps, with the headline's intervals."""
+    params, data, path, train_x, task_end, val_x = exact_study
+    summary = evaluate.run(params, "block", data, path, a.eval_path(data, "block"),
+                           a.metrics_path(data, "block"))
+    std = summary["normalisation_std"][0]
+    for name in ("dmd", "freeze"):
+        rest = summary["models"][name]
+        assert set(rest["pose_error"]) == {"x"}
+        # from rest: the RMS of pose_rmse (same steps), its interval from the family
+        assert rest["pose_error"]["x"]["mean"] == pytest.approx(rest["pose_rmse"]["x"]["mean"],
+                                                                rel=1e-12, abs=1e-12)
+        # the block's pose is x alone: mm = nRMSE * std(x) * 1e3, from rest and measured
+        assert rest["pose_error"]["x"]["mean"] == pytest.approx(
+            rest["pose_nrmse"][TO_END]["mean"] * std * 1e3, rel=1e-9, abs=1e-9)
+        measured = summary["measured"]["models"][name]
+        assert set(measured["pose_error"]) == set(summary["measured"]["horizons"])
+        scored = 0
+        for key, states in measured["pose_error"].items():
+            nrmse = measured["pose_nrmse"][key]["mean"]
+            if nrmse is None:  # a horizon longer than every window: scored nowhere
+                assert states["x"]["mean"] is None
+                continue
+            scored += 1
+            assert states["x"]["mean"] == pytest.approx(nrmse * std * 1e3, rel=1e-9, abs=1e-9)
+            assert states["x"]["n_drops"] == measured["pose_nrmse"][key]["n_drops"]
+        assert scored >= 1
+    freeze = summary["models"]["freeze"]["pose_error"]["x"]
+    assert freeze["ci_low"] < freeze["mean"] < freeze["ci_high"]
+    # two yardsticks and no Koopman model: no primary pair, every pair secondary
+    assert all(not c["primary"] and c["exploratory"] and c["question"] is None
+               for c in summary["comparisons"][TO_END])
+
+
 def test_evaluate_refuses_a_model_of_another_stride(exact_study) -> None:
     params, data, path, *_ = exact_study
     raw = params.dump()

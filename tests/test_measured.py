@@ -229,3 +229,27 @@ def test_cli_evaluate_writes_the_measured_block_and_it_parses(tmp_path: Path) ->
     assert merr.shape == (1, 4) and np.isnan(merr[0, 3]) and np.isfinite(merr[0, :3]).all()
     np.testing.assert_allclose(
         np.mean(merr[0, :3]), measured["models"]["freeze"]["pose_nrmse"]["h30"]["mean"])
+
+
+def test_pose_error_in_display_units_by_hand() -> None:
+    """Each pose state's RMS error over steps 1..h in its display unit (issue 32), per drop
+    the mean over its scored starts, as the nRMSE is."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(3, 30, 2))
+    end = np.array([29, 20, 25])
+    batch = ms.prepare(x, None, end, end, (5, 10), 4, np.random.default_rng(1))
+    # freeze: the measured state held
+    pred = np.repeat(batch.x0[None, :, None, :], batch.n_steps + 1, axis=2)
+    got = ms.score_pose_error(pred, batch, [0], [1e3])
+    assert set(got) == {"h5", "h10"} and got["h5"].shape == (1, 3, 1)
+    for key, h in (("h5", 5), ("h10", 10)):
+        for i in range(3):
+            starts = batch.starts[i][batch.scored[h][i]]
+            want = np.mean([np.sqrt(np.mean((1e3 * (x[i, s + 1 : s + h + 1, 0] - x[i, s, 0]))
+                                            ** 2)) for s in starts])
+            assert got[key][0, i, 0] == pytest.approx(want, rel=1e-12)
+    # one pose state: the display-unit error is the nRMSE times its std and scale
+    std = np.array([0.5, 2.0])
+    nrmse = ms.score(pred, batch, std, [0])
+    for key in got:
+        np.testing.assert_allclose(got[key][..., 0], nrmse[key] * 0.5 * 1e3, rtol=1e-12)

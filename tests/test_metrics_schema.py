@@ -67,3 +67,23 @@ def test_unreadable_file_names_itself(tmp_path: Path) -> None:
         load_metrics(bad)
     with pytest.raises(ArtefactError, match="missing"):
         load_metrics(tmp_path / "nope.json")
+
+
+def test_the_physical_errors_name_the_pose_states(block: dict) -> None:
+    """``pose_error`` (issue 32) is optional, for metrics written before it; where present,
+    it holds every pose state."""
+    rbf = block["models"]["rbf"]
+    rbf["pose_error"] = {"x": rbf["pose_rmse"]["x"] | {"n_seeds": 1}}
+    assert parse_metrics(block).models["rbf"].pose_error is not None
+    rbf["pose_error"] = {"theta": rbf["pose_error"]["x"]}
+    with pytest.raises(ArtefactError, match=r"models\.rbf\.pose_error has states"):
+        parse_metrics(block)
+
+
+def test_a_primary_pair_names_a_known_question(block: dict) -> None:
+    record = block["comparisons"]["to_end"][0]
+    record.update(primary=True, question="ordering", equal=False, tolerance=1e-11)
+    assert parse_metrics(block).comparisons["to_end"][0].question == "ordering"
+    record["question"] = "because"
+    with pytest.raises(ArtefactError, match=r"comparisons\.to_end\.0\.question"):
+        parse_metrics(block)

@@ -156,13 +156,14 @@ def test_one_step_vs_multi_step_pairs_by_refines(summary) -> None:
     assert refinements(["dmd_ms", "dmd", "knn"]) == [("dmd", "dmd_ms")]
     assert all(MODELS[ms].refines == base for base, ms in refinements(list(MODELS)))
     header, rows = multistep_rows(summary)
-    assert [row[:2] for row in rows] == [["rbf", "rbf_ms"]]
-    (row,) = rows
+    assert {tuple(row[:2]) for row in rows} == {("rbf", "rbf_ms")}
+    assert [row[2] for row in rows] == ["from rest, to end", "measured, h = 10",
+                                        "measured, h = 20", "measured, h = 50"]
     # evaluate stored rbf - rbf_ms = +0.1: the table shows rbf_ms - rbf = -0.1, flipped
-    diff, verdict = row[4], row[5]
+    diff, verdict = rows[0][header.index("multi-step - one-step")], rows[0][header.index(
+        "verdict")]
     assert diff.startswith("-0.1 [-0.2, ")
     assert verdict.startswith("rbf_ms < rbf (separated")
-    assert "measured h50" in header[6]
 
 
 def test_fit_info_from_the_artefact_or_else_the_history() -> None:
@@ -213,7 +214,7 @@ def test_block_sections_do_not_use_the_pegs_wording(tiny_study: Study) -> None:
     assert "two-point contact" not in md and "two-point contact" not in html
     assert "the end of the run" in md
     for section in ("From measured states", "Paired differences from rest",
-                    "Overview: the study's questions", "Contents"):
+                    "Overview: answers in physical units", "The study's questions", "Contents"):
         assert section in md
 
 

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from koopcli import stats as s
 from koopcli.metrics import t_interval
+from koopcli.report import verdicts as v
 
 
 def _diff(err_a: np.ndarray, err_b: np.ndarray, seed: int = 0, **kw) -> s.PairedDifference:
@@ -30,14 +31,14 @@ def _contains(low: float, high: float, value: float) -> bool:
     n_drops=st.integers(2, 30),
     data_seed=st.integers(0, 2**32 - 1),
 )
-def test_identical_inputs_are_not_separated(n_seeds: int, n_drops: int, data_seed: int) -> None:
+def test_identical_inputs_are_equal(n_seeds: int, n_drops: int, data_seed: int) -> None:
     err = np.random.default_rng(data_seed).uniform(0.0, 5.0, size=(n_seeds, n_drops))
     diff = _diff(err, err.copy(), n_boot=200)
     assert diff.mean == 0.0
     assert _contains(diff.t_low, diff.t_high, 0.0)
     assert _contains(diff.boot_low, diff.boot_high, 0.0)
-    assert not diff.separated
-    assert diff.verdict == "not separated"
+    assert not diff.separated and not diff.drop_separated
+    assert diff.verdict == "equal" and diff.equal and diff.equal_every_drop
     assert diff.n_drops == n_drops
     assert len(diff.seed_diffs) == n_seeds * n_seeds
 
@@ -100,7 +101,10 @@ def test_one_lucky_seed_prevents_separation() -> None:
     assert diff.t_low < 0 < diff.t_high and diff.boot_low < 0 < diff.boot_high
     assert not diff.separated and not diff.separated_unadjusted
     assert diff.verdict == "not separated"
-    assert s.not_separated_reason(diff) == "t and bootstrap intervals contain 0"
+    reason = v.not_separated_reason(diff)
+    assert reason.startswith("t and bootstrap intervals contain 0; few seeds (3 and 3, df 2)")
+    # the drop level, stated as what it is: these trained models, not the procedure
+    assert "at the drop level a < b" in reason and "not for the training procedure" in reason
 
 
 def _diverging_pair() -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +160,7 @@ def test_fewer_than_two_finite_drops_give_nan_intervals() -> None:
     empty = _diff(np.array([np.nan, np.inf]), np.array([np.inf, np.nan]))
     assert empty.n_drops == 0 and np.isnan(empty.mean) and not empty.separated
     assert json.loads(json.dumps(empty.to_dict(), allow_nan=False))["mean"] is None
-    assert "only 0 finite drops" in s.separation_sentence([empty], "h = 1")
+    assert "only 0 finite drops" in v.separation_sentence([empty], "h = 1")
 
 
 def test_one_dimensional_input_is_one_seed() -> None:
@@ -207,7 +211,9 @@ def test_compare_all_pairs_are_independent_of_other_models() -> None:
     ]
     two = s.compare_all({k: errors[k] for k in ("rbf", "dkn")}, n_boot=300, seed=2)
     # only the Holm adjustment depends on the family (nothing diverged here: no cap)
-    assert len(two) == 1 and two[0] == replace(three[0], p_holm=two[0].p_value, family_size=1)
+    assert len(two) == 1 and two[0] == replace(three[0], p_holm=two[0].p_value,
+                                                   drop_p_holm=two[0].drop_p_value,
+                                                   family_size=1)
     assert three[0].family_size == 3 and three[0].p_holm >= three[0].p_value
     assert s.compare_all(errors, n_boot=300, seed=3)[0] != three[0]
 
@@ -256,13 +262,13 @@ def test_separation_sentence_lists_separated_pairs_first() -> None:
     }
     diffs = s.compare_all(errors, n_boot=500)
     assert [d.separated for d in diffs] == [False, True, True]
-    text = s.separation_sentence(diffs, "h = 10")
+    text = v.separation_sentence(diffs, "h = 10")
     assert text.startswith("At h = 10: rbf > combined (")
     assert "seeds sampled (3 and 3)" in text and "Holm-adjusted" in text
     assert "over 3 pairs" in text
     assert text.index("dkn > combined") < text.index("rbf and dkn are not separated")
     assert "contain" in text and "95% t with seed variance [" in text and text.endswith(").")
-    assert s.separation_sentence([], "h = 10") == "At h = 10: no model pairs to compare."
+    assert v.separation_sentence([], "h = 10") == "At h = 10: no model pairs to compare."
 
 
 def test_exact_mcnemar_counts_only_discordant_tasks() -> None:

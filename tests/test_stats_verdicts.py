@@ -10,6 +10,7 @@ from scipy import stats as sps
 
 from koopcli import stats as s
 from koopcli.metrics import t_interval
+from koopcli.report import verdicts as v
 
 
 def _diff(err_a: np.ndarray, err_b: np.ndarray, seed: int = 0, **kw) -> s.PairedDifference:
@@ -42,12 +43,12 @@ def test_single_seed_pair_is_marked_seeds_not_sampled() -> None:
     assert diff.seed_diffs == (pytest.approx(diff.mean),)
     assert diff.separated and not diff.seeds_sampled
     assert (diff.n_seeds_a, diff.n_seeds_b) == (1, 1)
-    text = s.separation_sentence([diff], "h = 5")
+    text = v.separation_sentence([diff], "h = 5")
     assert "seeds not sampled (one each)" in text and "same sign" not in text
     # not separated: the reason says it too
     tied = _diff(err_b + rng.normal(0.0, 0.1, 30), err_b)
     assert not tied.separated
-    assert s.not_separated_reason(tied).endswith("; seeds not sampled (one each)")
+    assert v.not_separated_reason(tied).endswith("; seeds not sampled (one each)")
 
 
 def test_mixed_seed_counts_name_the_unsampled_model() -> None:
@@ -57,8 +58,8 @@ def test_mixed_seed_counts_name_the_unsampled_model() -> None:
     diff = s.paired_difference(err_a, base, model_a="dkn", model_b="knn",
                                rng=np.random.default_rng(0))
     assert not diff.seeds_sampled and diff.separated
-    assert s.seed_note(diff) == "seeds of knn not sampled (one)"
-    assert "seed variance" in s.separation_sentence([diff], "h")  # the two-level interval
+    assert v.seed_note(diff) == "seeds of knn not sampled (one)"
+    assert "seed variance" in v.separation_sentence([diff], "h")  # the two-level interval
 
 
 # (b) several seeds that disagree: the two-level interval holds the seed spread
@@ -153,7 +154,7 @@ def test_holm_removes_every_separation_of_a_family_of_twenty() -> None:
     assert [d.p_holm for d in family] == pytest.approx(_holm_reference(list(targets)))
     assert min(d.p_holm for d in family) == pytest.approx(20 * 0.02, rel=1e-6)
     assert all(d.family_size == 20 and d.verdict == "not separated" for d in family)
-    reason = s.not_separated_reason(family[0])
+    reason = v.not_separated_reason(family[0])
     assert reason.startswith("not separated after Holm correction (p = 0.02, adjusted 0.4 over "
                              "20 pairs)")
     # the same pairs one at a time (family of one) stay separated where unadjusted says so
@@ -194,7 +195,8 @@ def test_compare_all_adjusts_over_the_pairs_it_is_given() -> None:
     assert last.separated_unadjusted and not last.separated
     assert last.p_holm == pytest.approx(4 * last.p_value)
     assert ("combined and knn are not separated after Holm correction (p = 0.026, adjusted "
-            "0.1 over 4 exploratory pairs; mean difference") in s.separation_sentence(rest, "h")
+            "0.1 over 4 exploratory pairs; ") in v.separation_sentence(rest, "h")
+    assert all(d.primary for d in main) and not any(d.primary for d in rest)
     with pytest.raises(ValueError, match="must name two of"):
         s.compare_all(errors, n_boot=10, primary=[("rbf", "edmd")])
 
@@ -241,7 +243,7 @@ def test_a_diverged_drop_counts_against_its_model() -> None:
     dropped = _diff(err_a[:, keep], err_b[:, keep])
     assert dropped.n_drops == n - 1
     assert diff.mean > dropped.mean
-    assert "a diverged on 1 drop (scored as the worst finite error)" in s.separation_sentence(
+    assert "a diverged on 1 drop (scored as the worst finite error)" in v.separation_sentence(
         diffs, "h")
     legacy = s.compare_all({"a": err_a, "b": err_b}, n_boot=300, diverged="drop")[0]
     assert legacy.n_drops == n - 1 and legacy.n_diverged_a == 1
@@ -316,7 +318,7 @@ def test_records_from_before_issue_21_still_read() -> None:
         boot_high=0.14, n_drops=30, seed_diffs=(0.2, -0.1), separated=False,
         verdict="not separated", confidence=0.95,
     )
-    assert "seeds disagree" in s.not_separated_reason(old)
-    text = s.separation_sentence([old], "h")
+    assert "seeds disagree" in v.not_separated_reason(old)
+    text = v.separation_sentence([old], "h")
     assert "seeds" in text and "Holm" not in text and "p = " not in text
-    assert s.seed_note(old) == ""
+    assert v.seed_note(old) == ""

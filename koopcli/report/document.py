@@ -18,9 +18,10 @@ from dataclasses import dataclass, field
 from matplotlib.figure import Figure
 
 _STYLE = """
-body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 2em auto; color: #222; }
-h1, h2, h3 { color: #123; } table { border-collapse: collapse; margin: 0.8em 0; }
-td, th { border: 1px solid #bbb; padding: 3px 8px; text-align: right; font-size: 0.9em; }
+body { font-family: system-ui, sans-serif; max-width: 1100px; margin: 1em auto; color: #222; }
+h1, h2, h3 { color: #123; } h1 { font-size: 1.6em; margin: 0.4em 0; }
+table { border-collapse: collapse; margin: 0.6em 0; }
+td, th { border: 1px solid #bbb; padding: 1px 7px; text-align: right; font-size: 0.88em; }
 th { background: #eef; } td:first-child { text-align: left; }
 figure { margin: 1em 0; } figcaption { font-size: 0.9em; color: #444; }
 img { max-width: 100%; } .missing { color: #a33; } code { background: #f4f4f4; }

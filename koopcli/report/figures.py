@@ -228,20 +228,23 @@ def error_vs_horizon(
     return fig
 
 
-PAIR_STATUS = ("separated", "removed_by_holm", "not_separated")
+PAIR_STATUS = ("separated", "removed_by_holm", "not_separated", "equal")
 """How a pair is drawn in :func:`pairwise_matrix`: separated after Holm's correction,
-separated only before it, or not separated."""
+separated only before it, not separated, or equal within numerical tolerance (``=``)."""
 
 _PAIR_STYLE = {
     # (colour when the row model is better, when it is worse, hatch)
     "separated": ("#2166ac", "#b2182b", ""),
     "removed_by_holm": ("#d1e5f0", "#fddbc7", "///"),
     "not_separated": ("#f2f2f2", "#f2f2f2", ""),
+    "equal": ("#ffffff", "#ffffff", ""),
 }
 
 
-def pair_status(separated: bool, separated_unadjusted: bool) -> str:
+def pair_status(separated: bool, separated_unadjusted: bool, equal: bool = False) -> str:
     """One of :data:`PAIR_STATUS`."""
+    if equal:
+        return "equal"
     if separated:
         return "separated"
     return "removed_by_holm" if separated_unadjusted else "not_separated"
@@ -288,7 +291,9 @@ def pairwise_matrix(
                     face, hatch = pair_cell_style(float(mean[i, j]), status[i][j])
                 ax.add_patch(Rectangle((j, i), 1, 1, facecolor=face, hatch=hatch,
                                        edgecolor="0.75", lw=0.5, gid=f"{models[i]}|{models[j]}"))
-                if annotate and i != j and np.isfinite(mean[i, j]):
+                if i != j and status[i][j] == "equal":
+                    ax.text(j + 0.5, i + 0.5, "=", ha="center", va="center", fontsize=7)
+                elif annotate and i != j and np.isfinite(mean[i, j]):
                     strong = status[i][j] == "separated"
                     ax.text(j + 0.5, i + 0.5, f"{mean[i, j]:.2g}", ha="center", va="center",
                             fontsize=6, color="white" if strong else "black")
@@ -304,10 +309,12 @@ def pairwise_matrix(
         Patch(facecolor=_PAIR_STYLE["removed_by_holm"][0], hatch="///",
               label="separated before Holm only"),
         Patch(facecolor=_PAIR_STYLE["not_separated"][0], label="not separated"),
+        Patch(facecolor=_PAIR_STYLE["equal"][0], edgecolor="0.75",
+              label="= equal within numerical tolerance"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=7, frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=7, frameon=False)
     fig.suptitle(f"{title}: mean of (row - column) error over drops", fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     return fig
 
 

@@ -1,5 +1,7 @@
-"""The report's overview (issue 20): the study's questions, one verdict line each with its
-interval and a link to the evidence, then a table of contents.
+"""The report's overview: the answers first (issue 32: per entry the error in physical units,
+the recommended models and the primary verdicts, ``report.answers``), then the study's
+questions (issue 20), one verdict line each with its interval and a link to the evidence,
+then a table of contents.
 
 Questions: the paper's ordering combined < dkn < rbf; the Koopman models against the
 yardsticks, from rest and from measured states; the task outcomes; control. The verdicts are
@@ -16,6 +18,7 @@ from typing import Any
 from koopcli.io.artefacts import control_metrics_path
 from koopcli.metrics_schema import TO_END, Comparison, Interval, TaskOutcomes
 from koopcli.models import MODELS
+from koopcli.report.answers import answers_section
 from koopcli.report.bilinear import bilinear_lines
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
@@ -139,11 +142,16 @@ def overview(evidence: list[Evidence], controls: dict[str, str], data_dir: Path,
     """The overview blocks, to be inserted at the top of the report (``taken``: the anchors
     the body already uses)."""
     doc = Document("overview", anchors=set(taken))
-    doc.heading("Overview: the study's questions", 2, anchor="overview")
+    doc.heading("Overview: answers in physical units", 2, anchor="overview")
+    answers_section(doc, [(ev.ctx.entry, ev.ctx.summary, ev.anchors) for ev in evidence
+                          if ev.ctx.summary is not None and ev.ctx.results])
+    doc.heading("The study's questions", 3, anchor="questions")
     doc.paragraph(
         "One verdict line per question and entry, with its interval; the link leads to the "
-        "evidence. Separated means: after Holm's correction over the pairs of the horizon "
-        "(see each entry's paired differences for the rule). Errors are pose normalised RMS."
+        "evidence. Separated means: after Holm's correction within the horizon's primary "
+        "family (the paper's ordering, multi-step fits against their base, the best Koopman "
+        "model against each yardstick; see each entry's paired differences for the rule). "
+        "Errors are pose normalised RMS."
     )
     questions: list[tuple[str, list[tuple[str, str]]]] = [
         ("1. Does the paper's ordering combined < dkn < rbf hold?", []),

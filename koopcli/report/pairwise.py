@@ -1,7 +1,7 @@
 """Paired comparisons in the report: the rule in words, one matrix figure per horizon group
 (from rest, from measured states), the pairs Holm's correction unseparated, a folded table
-of every pair, and prose only for the primary questions (the paper's ordering; each Koopman
-model against the best yardstick)."""
+of every pair (primary and secondary), and prose only for the primary questions (the paper's
+ordering; each Koopman model against the best yardstick)."""
 
 from __future__ import annotations
 
@@ -17,11 +17,13 @@ from koopcli.report.summary import (
     CLAIM,
     best_of,
     claim_sentence,
+    short_verdict,
     to_diff,
     verdict_text,
     versus_sentence,
 )
-from koopcli.stats import seed_note
+from koopcli.report.verdicts import seed_note
+from koopcli.stats import EQUAL_RTOL, FEW_SEEDS_DF, few_seeds
 
 
 def rule_paragraph(confidence: float, unit: str = "drops") -> str:
@@ -40,9 +42,34 @@ def rule_paragraph(confidence: float, unit: str = "drops") -> str:
         "and the pair says \"seeds not sampled\": the interval holds for these trained "
         "networks, not for the training procedure (a model with several seeds against one "
         "with a single seed adds the first's seed variance, and its partner's seeds are "
-        "still not sampled). The pairs of one horizon are one family: the t test's p is "
-        f"adjusted with Holm's step-down method over the family, and a pair is separated when "
-        f"its Holm-adjusted p is below {alpha:.2g} and both intervals exclude 0."
+        "still not sampled). " + tolerance_rule() + " " + family_rule(alpha)
+    )
+
+
+def tolerance_rule() -> str:
+    """The numerical-tolerance rule (``stats.EQUAL_RTOL``), in words."""
+    return (
+        f"Equal: a pair whose |mean difference| is at most {EQUAL_RTOL:g} times the larger of "
+        "the two models' mean errors is equal within numerical tolerance (rounding, not "
+        "evidence): never separated, p = 1. A multi-step fit equal to its base on every drop "
+        "returned its base and reads \"= base\"."
+    )
+
+
+def family_rule(alpha: float) -> str:
+    """The primary family, the secondary one and the drop-level verdict, in words."""
+    return (
+        "Families: per horizon, a small primary family is declared before the numbers are "
+        "read: the paper's ordering (combined - dkn, dkn - rbf), each multi-step fit against "
+        "its base, and the best Koopman model (the lowest mean error of that horizon among "
+        "the Koopman models, picked on these drops) against every yardstick. The t test's p "
+        "is adjusted with Holm's step-down method within the primary family, and separately "
+        "over every other pair (secondary evidence). A pair is separated when its "
+        f"Holm-adjusted p is below {alpha:.2g}, both intervals exclude 0 and it is not equal. "
+        f"Few seeds: a two-level pair whose t has fewer than {FEW_SEEDS_DF:g} degrees of "
+        "freedom also gets the drop-level verdict, a paired t over the drops of the "
+        "seed-mean errors alone, Holm-adjusted in the same family: it holds for these "
+        "trained models, not for the training procedure."
     )
 
 
@@ -64,7 +91,7 @@ def matrix_cells(records: list[Comparison], models: list[str]
             continue
         i, j = index[rec.model_a], index[rec.model_b]
         mean[i, j], mean[j, i] = rec.mean, 0.0 - rec.mean
-        s = figs.pair_status(rec.separated, rec.separated_unadjusted)
+        s = figs.pair_status(rec.separated, rec.separated_unadjusted, rec.equal)
         status[i][j] = status[j][i] = s
     return mean, status
 
@@ -82,6 +109,21 @@ def _p(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.2g}"
 
 
+def _family(rec: Comparison) -> str:
+    if rec.primary:
+        return f"primary ({rec.question or '-'}) of {rec.family_size}"
+    return f"{'secondary' if rec.exploratory else 'all'} of {rec.family_size}"
+
+
+def _table_verdict(rec: Comparison) -> str:
+    d = to_diff(rec)
+    if rec.separated or rec.equal:
+        return verdict_text(d)
+    if few_seeds(d) and rec.drop_separated:
+        return short_verdict(d)
+    return "removed by Holm" if rec.separated_unadjusted else "not separated"
+
+
 def detail_rows(records: list[Comparison], label: str) -> list[list[object]]:
     rows: list[list[object]] = []
     for rec in records:
@@ -92,24 +134,31 @@ def detail_rows(records: list[Comparison], label: str) -> list[list[object]]:
             label, rec.model_a, rec.model_b, _fmt(rec.mean),
             f"[{_fmt(rec.t_low)}, {_fmt(rec.t_high)}]",
             f"[{_fmt(rec.boot_low)}, {_fmt(rec.boot_high)}]",
-            _p(rec.p_value), f"{_p(rec.p_holm)} (of {rec.family_size})",
-            seed_note(d) or "-", diverged or "-",
-            verdict_text(d) if rec.separated else (
-                "removed by Holm" if rec.separated_unadjusted else "not separated"),
+            _p(rec.p_value), f"{_p(rec.p_holm)} ({_family(rec)})",
+            seed_note(d) or "-", diverged or "-", _table_verdict(rec),
         ])
     return rows
 
 
 def holm_paragraph(comps: Mapping[str, list[Comparison]], label: Callable[[str], str]) -> str:
-    """How many separations Holm's correction removed, per horizon (and which)."""
+    """How many pairs are separated per horizon, in the primary family and among the
+    secondary pairs, and how many separations Holm's correction removed (and which)."""
     parts = []
     for key, records in comps.items():
         gone = removed_by_holm(records)
+        primary = [r for r in records if r.primary]
         kept = sum(r.separated for r in records)
         names = ", ".join(f"{r.model_a} vs {r.model_b}" for r in gone[:6])
         more = f" and {len(gone) - 6} more" if len(gone) > 6 else ""
-        parts.append(f"{label(key)}: {kept} of {len(records)} pairs separated, "
-                     f"{len(gone)} removed by Holm" + (f" ({names}{more})" if gone else ""))
+        head = f"{label(key)}: {kept} of {len(records)} pairs separated"
+        if primary:
+            head += (f" ({sum(r.separated for r in primary)} of the {len(primary)} primary "
+                     "pairs)")
+        equal = sum(r.equal for r in records)
+        if equal:
+            head += f", {equal} equal within numerical tolerance"
+        parts.append(f"{head}, {len(gone)} removed by Holm" + (f" ({names}{more})" if gone
+                                                                 else ""))
     return "Holm's correction, per horizon: " + "; ".join(parts) + "."
 
 

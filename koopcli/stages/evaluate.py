@@ -12,6 +12,12 @@ over training seeds, and the paired difference of every pair of models on the sa
 h steps ahead from states measured at drawn starts inside each drop; per drop the mean over
 its starts is the unit of the same statistics. ``horizon_coverage`` counts the drops each
 from-rest horizon covers in full.
+
+Primary comparisons (:func:`primary_pairs`): per horizon family a small family declared before
+the numbers are read, Holm within it (``stats.compare_all(primary=...)``); every other pair is
+secondary evidence with its own Holm correction. ``pose_error``: each pose state's RMS error
+in its display unit over the steps of the headline (from rest up to each drop's end; from
+measured states over 1..h), with the headline's intervals: the report's answers table.
 """
 
 from __future__ import annotations
@@ -38,15 +44,23 @@ from koopcli.io.artefacts import (
     write_timing,
 )
 from koopcli.io.store import write_file_atomic
-from koopcli.metrics_schema import TO_END, parse_metrics
-from koopcli.models import MODELS, LinearKoopman
+from koopcli.metrics_schema import PAPER_ORDER, TO_END, parse_metrics
+from koopcli.models import MODELS, LinearKoopman, multistep_name
 from koopcli.models.bilinear import relifted_rollout
 from koopcli.observables.rbf import StateScaling
 from koopcli.params import EvaluateConfig, Params, dump
 from koopcli.seeding import rng_for
 from koopcli.stages import measured as ms
+from koopcli.stages.contract import takes_params
 from koopcli.stages.freshness import check_model, check_trajectories, evaluation_fingerprint
 from koopcli.stats import compare_all, model_interval, pair_rng, score_diverged, seed_spread
+
+PARAMS_KEYS = ("seed", "models", "rbf_models", "multistep", "bilinear", "evaluate",
+               "train.{entry}")
+"""The params keys ``run`` reads (``koopcli.stages.contract``): the study's models of the
+entry, the evaluation settings, and every model's training block (staleness)."""
+UPSTREAM_KEYS = ("systems.{entry}", "simulate.{entry}")
+"""Read only to refuse stale trajectories (a DVC dependency of the stage)."""
 
 
 def horizon_keys(horizons: tuple[int, ...]) -> list[str]:
@@ -153,6 +167,67 @@ def family_intervals(errors: dict[str, np.ndarray], confidence: float, n_boot: i
     return out  # type: ignore[return-value]
 
 
+def best_koopman(means: dict[str, float | None]) -> str | None:
+    """The pre-declared "best Koopman model" of a horizon family: the model of role
+    ``koopman`` with the lowest mean headline error (``means``: model -> the family
+    interval's mean, diverged drops capped), the first in study order on a tie; None when no
+    Koopman model has a finite mean."""
+    scored = [(v, k, name) for k, (name, v) in enumerate(means.items())
+              if name in MODELS and MODELS[name].role == "koopman" and v is not None
+              and np.isfinite(v)]
+    return min(scored)[2] if scored else None
+
+
+def primary_pairs(means: dict[str, float | None]) -> list[tuple[str, str, str]]:
+    """The primary family of one horizon: ``(model_a, model_b, question)`` for
+
+    * ``ordering``: the adjacent pairs of the paper's ordering (``PAPER_ORDER``: combined -
+      dkn, dkn - rbf) whose two models are evaluated;
+    * ``refinement``: every multi-step fit against its base (``<m>_ms`` - ``<m>``, from
+      ``ModelSpec.refines``) where both are evaluated;
+    * ``yardstick``: the best Koopman model (:func:`best_koopman`) against every model of role
+      ``yardstick``.
+
+    ``means``: model -> mean headline error of the family, in study order. A pair named twice
+    keeps its first question.
+    """
+    names = list(means)
+    out: list[tuple[str, str, str]] = []
+    seen: set[frozenset[str]] = set()
+
+    def add(a: str, b: str, question: str) -> None:
+        if frozenset((a, b)) not in seen:
+            seen.add(frozenset((a, b)))
+            out.append((a, b, question))
+
+    for a, b in zip(PAPER_ORDER[:-1], PAPER_ORDER[1:], strict=True):
+        if a in names and b in names:
+            add(a, b, "ordering")
+    for name in names:
+        base = MODELS[name].refines if name in MODELS else None
+        if base is not None and base in names and name == multistep_name(base):
+            add(name, base, "refinement")
+    best = best_koopman(means)
+    if best is not None:
+        for y in names:
+            if y in MODELS and MODELS[y].role == "yardstick":
+                add(best, y, "yardstick")
+    return out
+
+
+def compare_family(errors: dict[str, np.ndarray], intervals: dict[str, dict[str, Any]],
+                   config: EvaluateConfig, seed: int) -> list[dict[str, Any]]:
+    """Every pair of one horizon family as records: the primary family (:func:`primary_pairs`
+    on the family's means, ``question`` recorded) and the secondary pairs, each with its own
+    Holm correction."""
+    declared = primary_pairs({name: intervals[name]["mean"] for name in errors})
+    why = {frozenset((a, b)): q for a, b, q in declared}
+    records = compare_all(errors, confidence=config.confidence, n_boot=config.n_boot,
+                          seed=seed, primary=[(a, b) for a, b, _ in declared])
+    return [d.to_dict() | {"question": why.get(frozenset((d.model_a, d.model_b)))}
+            for d in records]
+
+
 def _curves_csv(
     pose_err: np.ndarray, pose_nerr: np.ndarray, full_nerr: np.ndarray, end: np.ndarray,
     pose_names: list[str], confidence: float,
@@ -202,10 +277,12 @@ def _measured_batch(params: Params, entry: str, true: np.ndarray, u: np.ndarray 
 
 
 def _measured_errors(members: list[Any], batch: ms.MeasuredBatch, std: np.ndarray,
-                     pose_idx: list[int], path: Path, entry: str, model: str
-                     ) -> tuple[dict[str, np.ndarray], float]:
-    """Per-drop measured-state errors of every member by horizon key, and the wall time
-    per (start, step) of the rollouts."""
+                     pose_idx: list[int], scale: np.ndarray, path: Path, entry: str,
+                     model: str
+                     ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
+    """Per-drop measured-state errors of every member by horizon key (pose nRMSE, and each
+    pose state's RMS in display units, (n_members, n_drops, n_pose)), and the wall time per
+    (start, step) of the rollouts."""
     started = time.perf_counter()
     try:
         pred = ms.rollouts(members, batch)
@@ -213,18 +290,42 @@ def _measured_errors(members: list[Any], batch: ms.MeasuredBatch, std: np.ndarra
         raise KoopError(f"{path}: {exc}; retrain it on the current trajectories "
                         f"(`koop train --system {entry} --model {model}`)") from None
     seconds = (time.perf_counter() - started) / max(batch.n_pairs * batch.n_steps, 1)
-    return ms.score(pred, batch, std, pose_idx), seconds
+    return (ms.score(pred, batch, std, pose_idx),
+            ms.score_pose_error(pred, batch, pose_idx, scale), seconds)
+
+
+def state_intervals(errors: dict[str, np.ndarray], states: list[str], confidence: float,
+                    n_boot: int, seed: int, family: str) -> dict[str, dict[str, Any]]:
+    """Model -> pose state -> interval of per-drop errors in display units (``errors``: model
+    -> (n_seeds, n_drops, n_pose)), each state its own family of :func:`family_intervals`
+    (``family/<state>``)."""
+    out: dict[str, dict[str, Any]] = {name: {} for name in errors}
+    for j, state in enumerate(states):
+        per_state = {name: err[..., j] for name, err in errors.items()}
+        for name, iv in family_intervals(per_state, confidence, n_boot, seed,
+                                         f"{family}/{state}").items():
+            out[name][state] = iv
+    return out
 
 
 def _measured_summary(batch: ms.MeasuredBatch, errors: dict[str, dict[str, np.ndarray]],
+                      pose_errors: dict[str, dict[str, np.ndarray]], states: list[str],
                       config: EvaluateConfig, seed: int) -> dict[str, Any]:
     """``summary["measured"]``: per horizon the drops covered and, over them, each model's
-    interval and the paired comparisons (as from rest)."""
+    interval (pose nRMSE and each pose state in display units) and the paired comparisons
+    (as from rest: a primary family and the secondary pairs)."""
     covered = {ms.horizon_key(h): batch.covered(h) for h in batch.horizons}
     models = next(iter(errors.values())).keys() if errors else []
-    by_key = {k: family_intervals({model: err[:, covered[k]] for model, err in errors[k].items()},
-                                  config.confidence, config.n_boot, seed, f"measured-{k}")
+    scored = {k: {model: err[:, covered[k]] for model, err in errors[k].items()}
               for k in batch.keys}
+    by_key = {k: family_intervals(scored[k], config.confidence, config.n_boot, seed,
+                                  f"measured-{k}")
+              for k in batch.keys}
+    physical = {k: state_intervals({name: e[:, covered[k]]
+                                    for name, e in pose_errors[k].items()},
+                                   states, config.confidence, config.n_boot, seed,
+                                   f"measured-{k}")
+                for k in batch.keys}
     return {
         "starts_per_drop": config.measured.starts_per_drop,
         "horizons": batch.keys,
@@ -232,18 +333,16 @@ def _measured_summary(batch: ms.MeasuredBatch, errors: dict[str, dict[str, np.nd
         "n_scored": {ms.horizon_key(h): batch.n_scored(h) for h in batch.horizons},
         "n_drops": {k: int(c.sum()) for k, c in covered.items()},
         "models": {
-            model: {"pose_nrmse": {k: by_key[k][model] for k in batch.keys}}
+            model: {"pose_nrmse": {k: by_key[k][model] for k in batch.keys},
+                    "pose_error": {k: physical[k][model] for k in batch.keys}}
             for model in models
         },
-        "comparisons": {
-            k: [d.to_dict() for d in compare_all(
-                {model: err[:, covered[k]] for model, err in errors[k].items()},
-                confidence=config.confidence, n_boot=config.n_boot, seed=seed)]
-            for k in batch.keys
-        },
+        "comparisons": {k: compare_family(scored[k], by_key[k], config, seed)
+                        for k in batch.keys},
     }
 
 
+@takes_params(PARAMS_KEYS, UPSTREAM_KEYS)
 def run(
     params: Params,
     entry: str,
@@ -292,6 +391,8 @@ def run(
     # prediction h steps ahead from measured states (koopcli.stages.measured)
     batch = _measured_batch(params, entry, true, u_val, end, task_end)
     measured_errors: dict[str, dict[str, np.ndarray]] = {k: {} for k in batch.keys}
+    measured_pose: dict[str, dict[str, np.ndarray]] = {k: {} for k in batch.keys}
+    pose_errors: dict[str, np.ndarray] = {}  # model -> (n_members, n_drops, n_pose), to end
     measured_seconds: dict[str, float] = {}
 
     keys = horizon_keys(config.horizons)
@@ -315,10 +416,11 @@ def run(
             raise KoopError(f"{path}: {exc}; retrain it on the current trajectories "
                             f"(`koop train --system {entry} --model {model}`)") from None
         rollout_seconds[model] = (time.perf_counter() - started) / max(n_steps, 1)
-        merr, measured_seconds[model] = _measured_errors(
-            loaded.members, batch, std, pose_idx, path, entry, model)
+        merr, mpose, measured_seconds[model] = _measured_errors(
+            loaded.members, batch, std, pose_idx, scale, path, entry, model)
         for key, value in merr.items():
             measured_errors[key][model] = value
+            measured_pose[key][model] = mpose[key]
         with np.errstate(over="ignore", invalid="ignore"):
             diff = preds - true[None]
             scaled = diff / std
@@ -344,8 +446,10 @@ def run(
             errors[key][model] = per_drop  # its interval: family_intervals, below
             info["nrmse"][key] = _interval(per_drop_rms(full_nerr, end, limits[key]),
                                            config.confidence)
+        pose_errors[model] = np.stack([per_drop_rms(pose_err[..., j], end, None)
+                                       for j in range(len(pose_names))], axis=-1)
         info["pose_rmse"] = {
-            name: _interval(per_drop_rms(pose_err[..., j], end, None), config.confidence)
+            name: _interval(pose_errors[model][..., j], config.confidence)
             for j, name in enumerate(pose_names)
         }
         info["pose_units"] = {name: p.unit for name, p in zip(pose_names, pose, strict=True)}
@@ -372,15 +476,16 @@ def run(
             if diag is not None:
                 relifted[model] = diag
 
+    intervals = {key: family_intervals(errors[key], config.confidence, config.n_boot,
+                                       params.seed, key) for key in keys}
     for key in keys:
-        for model, interval in family_intervals(errors[key], config.confidence, config.n_boot,
-                                                params.seed, key).items():
+        for model, interval in intervals[key].items():
             summary_models[model]["pose_nrmse"][key] = interval
-    comparisons = {
-        key: [d.to_dict() for d in compare_all(errors[key], confidence=config.confidence,
-                                               n_boot=config.n_boot, seed=params.seed)]
-        for key in keys
-    }
+    for model, states in state_intervals(pose_errors, pose_names, config.confidence,
+                                         config.n_boot, params.seed, TO_END).items():
+        summary_models[model]["pose_error"] = states
+    comparisons = {key: compare_family(errors[key], intervals[key], config, params.seed)
+                   for key in keys}
     summary = m.json_safe({
         "entry": entry,
         "system": str(data.attrs["system"]),
@@ -399,7 +504,8 @@ def run(
         "models": summary_models,
         "comparisons": comparisons,
         "horizon_coverage": horizon_coverage(end, config.horizons),
-        "measured": _measured_summary(batch, measured_errors, config, params.seed),
+        "measured": _measured_summary(batch, measured_errors, measured_pose, pose_names,
+                                      config, params.seed),
         "relifted": relifted,
     })
     inputs = {"trajectories": data.fingerprint,

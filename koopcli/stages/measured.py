@@ -15,7 +15,9 @@ Rollouts. All (drop, start) queries form one batch per model member; each query 
 as its longest scored horizon (for most, ``h_max``).
 
 Scores. Per (drop, start) and horizon the pose nRMSE over steps 1..h (pose states divided by
-the training standard deviation, as from rest); per drop the mean over its scored starts.
+the training standard deviation, as from rest), and each pose state's RMS error over the same
+steps in its display unit (:func:`score_pose_error`); per drop the mean over its scored
+starts.
 The drop is the unit of the statistics (drops are independent, starts of one drop are not);
 a drop with no scored start at ``h`` is not covered there (``NaN``, left out, counted apart
 from a diverged one).
@@ -201,3 +203,31 @@ def score(pred: np.ndarray, batch: MeasuredBatch, std: np.ndarray,
     """Per-drop measured-state errors by horizon key: ``{"h10": (n_members, n_drops)}``."""
     pairs = pair_pose_nrmse(pred, batch, std, pose_idx)
     return {horizon_key(h): per_drop(pairs[h], batch, h) for h in batch.horizons}
+
+
+def pair_pose_rms(pred: np.ndarray, batch: MeasuredBatch, pose_idx: Sequence[int],
+                  scale: Sequence[float]) -> dict[int, np.ndarray]:
+    """RMS error over steps 1..h of each pose state of each query, in display units, per
+    horizon: (n_members, n_q, n_pose).
+
+    ``pred`` (n_members, n_q, n_steps + 1, n_state); ``scale`` (n_pose,) multiplies the SI
+    error into the display unit (``ReportedState.scale``). The same steps as
+    :func:`pair_pose_nrmse`; a horizon longer than the rollout is ``NaN``.
+    """
+    idx = list(pose_idx)
+    with np.errstate(over="ignore", invalid="ignore"):
+        err = (pred[..., idx] - batch.truth[None][..., idx]) * np.asarray(scale, dtype=float)
+        cum = np.cumsum((err * err)[:, :, 1:], axis=2)
+        return {h: np.sqrt(cum[:, :, h - 1] / h) if h <= batch.n_steps
+                else np.full(cum.shape[:2] + cum.shape[3:], np.nan) for h in batch.horizons}
+
+
+def score_pose_error(pred: np.ndarray, batch: MeasuredBatch, pose_idx: Sequence[int],
+                     scale: Sequence[float]) -> dict[str, np.ndarray]:
+    """Per-drop RMS error of each pose state in display units by horizon key:
+    ``{"h10": (n_members, n_drops, n_pose)}``, per drop the mean over its scored starts (as
+    :func:`score`)."""
+    pairs = pair_pose_rms(pred, batch, pose_idx, scale)
+    return {horizon_key(h): np.stack([per_drop(pairs[h][..., j], batch, h)
+                                      for j in range(pairs[h].shape[-1])], axis=-1)
+            for h in batch.horizons}

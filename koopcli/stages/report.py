@@ -1,13 +1,19 @@
 """Stage ``report``: one self-contained HTML report and a Markdown summary.
 
 Built from whatever artefacts exist: an entry not evaluated yet is listed as missing, not
-a crash. Every figure comes from the pipeline's own artefacts; colours, roles and sections
+a crash; with no entry evaluated at all there is nothing to report, and the stage says what
+to run. Every figure comes from the pipeline's own artefacts; colours, roles and sections
 come from the registries, so no model is named here.
+
+Provenance: the report names the digests of the code and params it was built from, the
+sha256 of the report family's ``data/code/report.json`` and of the report slice
+``data/params/report.json`` (the files DVC reruns this stage on), not a git commit, which a
+cached stage would leave stale. It shows only the sweeps of the study's entries.
 """
 
 from __future__ import annotations
 
-import subprocess
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +24,7 @@ from koopcli.io import artefacts as a
 from koopcli.io.store import write_file_atomic
 from koopcli.metrics_schema import TO_END, Interval, Metrics, load_metrics
 from koopcli.models import MODELS
-from koopcli.params import Params, dump, fingerprint
+from koopcli.params import Params, dump
 from koopcli.report import (
     DEFAULT_WINDOW,
     SYSTEM_SECTIONS,
@@ -35,19 +41,33 @@ from koopcli.report.measured import interval_cell, measured_section
 from koopcli.report.overview import Evidence, overview
 from koopcli.report.pairwise import pairwise_section, rule_paragraph
 from koopcli.report.sweep import sweep_section
+from koopcli.stages.contract import takes_params
+
+PARAMS_KEYS = ("seed", "report", "systems", "models", "rbf_models", "multistep", "bilinear",
+               "evaluate", "train", "control")
+"""The params keys ``run`` reads (``koopcli.stages.contract``): the report settings, the
+study's lists, and the evaluation, training and control blocks (staleness, labels)."""
+
+DIGEST_CHARS = 12
+"""Hex characters of a shortened sha256 digest in the report."""
 
 
-def _code_version() -> str:
-    """koopcli's version and the git commit of its source (``-dirty`` if edited)."""
-    try:
-        commit = subprocess.run(
-            ["git", "describe", "--always", "--dirty"],
-            capture_output=True, text=True, timeout=5, check=True,
-            cwd=Path(__file__).resolve().parent,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        commit = "unknown"
-    return f"koopcli {__version__} (git {commit})"
+def digest_line(data_dir: Path) -> str:
+    """The code and params digests the report is built from: sha256 of the report family's
+    code file and of the report's params slice, shortened, or what to run when missing."""
+    parts = []
+    for what, path, command in (
+        ("code", a.code_dir(data_dir) / "report.json", "koop digest-code"),
+        ("params", a.params_dir(data_dir) / "report.json", "koop digest-params"),
+    ):
+        try:
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()[:DIGEST_CHARS]
+        except OSError:
+            parts.append(f"{what} digest unknown ({path.parent.name}/{path.name} missing; "
+                         f"run `{command}`)")
+            continue
+        parts.append(f"{what} {digest} ({path.parent.name}/{path.name})")
+    return f"koopcli {__version__}, " + ", ".join(parts)
 
 
 def _read_csv(path: Path) -> dict[str, np.ndarray]:
@@ -183,12 +203,14 @@ def _headline(doc: Document, ctx: SystemContext) -> str:
     doc.table(["model", "role", "lifted dim", "seeds", *(_covered(s, k, end) for k in keys)],
               rows)
     doc.paragraph(
-        "Pose RMS error in physical units up to each drop's end of task, and the full-state "
-        "normalised RMSE (velocities included) as a secondary figure."
+        "Pose RMS error in physical units up to each drop's end of task (intervals as the "
+        "normalised headline's: diverged drops scored as failures, over seeds and drops with "
+        "several seeds), and the full-state normalised RMSE (velocities included) as a "
+        "secondary figure."
     )
     doc.table(
         ["model", *(f"{p} ({units[p]})" for p in pose), "full state, to the end of the task"],
-        [[r.name, *(_cell(r.metrics.pose_rmse[p]) for p in pose),
+        [[r.name, *(_cell((r.metrics.pose_error or r.metrics.pose_rmse)[p]) for p in pose),
           _cell(r.metrics.nrmse[TO_END])] for r in ctx.results],
     )
     return anchor
@@ -300,8 +322,9 @@ def _entry_section(doc: Document, ctx: SystemContext, data_dir: Path) -> Evidenc
     return evidence
 
 
-def _sweeps(doc: Document, data_dir: Path) -> None:
-    """The "Sweeps" section, if ``koop sweep-report`` left summaries in data/sweeps/."""
+def _sweeps(doc: Document, data_dir: Path, entries: list[str]) -> None:
+    """The "Sweeps" section, if ``koop sweep-report`` left summaries of the study's
+    ``entries`` in data/sweeps/ (a sweep of an entry this study has not is left out)."""
     from koopcli.sweep import SWEEPS_DIR, read_summaries
 
     try:
@@ -310,24 +333,40 @@ def _sweeps(doc: Document, data_dir: Path) -> None:
         doc.heading("Sweeps")
         doc.paragraph(f"A sweep summary could not be read: {exc}")
         return
-    if summaries:
-        sweep_section(doc, summaries)
+    ours = [s for s in summaries if s.entry in entries]
+    if ours:
+        sweep_section(doc, ours)
 
 
+def nothing_evaluated(params: Params, data_dir: Path,
+                      loaded: dict[str, SystemContext | str]) -> KoopError:
+    """The error of a report with no evaluated entry: why each entry has nothing, and what
+    to run."""
+    first = next(iter(params.systems))
+    where = "" if data_dir == Path("data") else f" --data-dir {data_dir}"
+    why = "; ".join(f"{entry}: {v.split(':')[0] if isinstance(v, str) else 'not evaluated'}"
+                    for entry, v in loaded.items())
+    return KoopError(
+        f"nothing to report in {data_dir}: no entry of the study is evaluated ({why}); run "
+        f"`koop evaluate --system {first}{where}` (after simulate and train) for each entry, "
+        "or `dvc repro` for the whole study"
+    )
+
+
+@takes_params(PARAMS_KEYS)
 def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
+    loaded_entries = {entry: _load(params, data_dir, entry) for entry in params.systems}
+    if not any(isinstance(v, SystemContext) and v.summary is not None
+               for v in loaded_entries.values()):
+        raise nothing_evaluated(params, data_dir, loaded_entries)
     doc = Document("koop study report: Koopman models of contact-rich dynamics")
     models = list(dict.fromkeys(m for e in params.systems for m in params.models_of(e)))
-    doc.paragraph(
-        f"Made by {_code_version()} from params hash {fingerprint(params.dump())}. Entries: "
-        f"{', '.join(f'{k} ({v})' for k, v in params.systems.items())}; {len(models)} models, "
-        "each described under \"Models of the study\" at the end."
-    )
+    doc.paragraph(f"Built by {digest_line(data_dir)}.")
     top = len(doc.blocks)
     evidence: list[Evidence] = []
     controls: dict[str, str] = {}
-    for entry in params.systems:
+    for entry, loaded in loaded_entries.items():
         doc.heading(f"Study entry: {entry} (system {params.module(entry)})")
-        loaded = _load(params, data_dir, entry)
         if isinstance(loaded, str):
             doc.paragraph(loaded)
         else:
@@ -337,8 +376,10 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
             control_section(doc, params, data_dir, entry)
             for anchor in doc.anchors_since(index)[:1]:
                 controls[entry] = anchor
-    _sweeps(doc, data_dir)
+    _sweeps(doc, data_dir, list(params.systems))
     doc.heading("Models of the study", anchor="models")
+    doc.paragraph(f"Entries: {', '.join(f'{k} (system {v})' for k, v in params.systems.items())}"
+                  f"; {len(models)} models.")
     doc.table(["model", "role", "what it is"],
               [[n, MODELS[n].role, MODELS[n].description] for n in models])
     doc.insert(top, overview(evidence, controls, data_dir, doc.anchors))
