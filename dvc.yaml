@@ -1,15 +1,19 @@
 # The koop study. Entries come from `systems` (entry -> system module) and models from
 # `models` (no RBF set) and `rbf_models` (each with its own RBF set) in params.yaml, so a
 # new system, variant or model needs no new stage block here. Each stage depends on one
-# digest of the code it runs (data/code/<family>.json, made by the `code` stage from the
-# table in koopcli/stages/code_digest.py) and one file of the params.yaml keys it reads
-# (data/params/<stage>.json, made by the `params` stage from the table in
-# koopcli/stages/params_digest.py), so `dvc repro` reruns exactly what a change touches.
+# digest of the code it runs (data/code/<family>.json, written by the `code` stage from the
+# modules the stage imports and the registry entries it looks up, measured from the source:
+# koopcli/stages/code_digest.py) and one file of the params.yaml keys it reads
+# (data/params/<stage>.json, written by the `params` stage from each stage module's own
+# PARAMS_KEYS: koopcli/stages/params_digest.py), so `dvc repro` reruns exactly what a change
+# touches; `koop status` says which stages that is, and why, before anything runs.
 stages:
   code:                      # sha256 of the files each stage family runs; a code change
     cmd: koop digest-code    # reruns this, then the stages whose family file changed
     deps:
       - koopcli
+    params:
+      - systems              # one family per study entry (its system's code)
     outs:
       - data/code
 
@@ -27,7 +31,7 @@ stages:
     do:
       cmd: koop simulate --system ${key}
       deps:
-        - data/code/simulate-${item}.json
+        - data/code/simulate-${key}.json
         - data/params/simulate-${key}.json
       outs:
         - data/${key}/trajectories.zarr
@@ -38,7 +42,7 @@ stages:
       model: ${rbf_models}
     cmd: koop cluster-rbf --system ${item.system} --model ${item.model}
     deps:
-      - data/code/cluster-rbf.json
+      - data/code/cluster-rbf-${item.system}.json
       - data/params/cluster-rbf-${item.system}-${item.model}.json
       - data/${item.system}/trajectories.zarr
     outs:
@@ -50,7 +54,7 @@ stages:
       model: ${rbf_models}
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
-      - data/code/train.json
+      - data/code/train-${item.system}.json
       - data/params/train-${item.system}-${item.model}.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/rbf/${item.model}.zarr
@@ -66,7 +70,7 @@ stages:
       model: ${models}
     cmd: koop train --system ${item.system} --model ${item.model}
     deps:
-      - data/code/train.json
+      - data/code/train-${item.system}.json
       - data/params/train-${item.system}-${item.model}.json
       - data/${item.system}/trajectories.zarr
     outs:
@@ -81,7 +85,7 @@ stages:
       base: ${multistep}
     cmd: koop train --system ${item.system} --model ${item.base}_ms
     deps:
-      - data/code/train.json
+      - data/code/train-${item.system}.json
       - data/params/train-${item.system}-${item.base}_ms.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.base}.zarr
@@ -97,7 +101,7 @@ stages:
       base: ${bilinear.bases}
     cmd: koop train --system ${item.system} --model ${item.base}_bl
     deps:
-      - data/code/train.json
+      - data/code/train-${item.system}.json
       - data/params/train-${item.system}-${item.base}_bl.json
       - data/${item.system}/trajectories.zarr
       - data/${item.system}/models/${item.base}.zarr
@@ -112,7 +116,7 @@ stages:
     do:
       cmd: koop evaluate --system ${key}
       deps:
-        - data/code/evaluate-${item}.json
+        - data/code/evaluate-${key}.json
         - data/params/evaluate-${key}.json
         - data/${key}/trajectories.zarr
         - data/${key}/models
@@ -130,7 +134,7 @@ stages:
     do:
       cmd: koop control --system ${key}
       deps:
-        - data/code/control.json
+        - data/code/control-${key}.json
         - data/params/control-${key}.json
         - data/${key}/trajectories.zarr
         - data/${key}/models     # the Koopman models control.<entry>.models plans with

@@ -12,6 +12,14 @@ once with ``ruamel.yaml.clib`` importable and once with it blocked (``sys.module
 each alike. Needs the study's ``dvc.lock`` to match the
 workspace (else ``dvc repro`` would run stages: the script refuses).
 
+``--stand-in DIR --source REPO`` first builds, in ``DIR``, a study of the shape of
+``REPO``'s: its ``koopcli/``, ``dvc.yaml`` and ``params.yaml``, the ``code`` and ``params``
+stages real (``python -m koopcli`` of that copy), every other stage a stand-in that writes
+a small file at each of its outputs; ``dvc repro`` once, then the cached commands are timed
+there (no ``koop train`` row). It measures DVC's own cost of a pipeline's shape (91 stages
+of the default study in seconds, without running the study), before and after a change of
+dvc.yaml or the digest stages: build one stand-in from a checkout of each.
+
 Before the table it prints what DVC walks (files and folders under ``data/``, the lock's
 size) and DVC's own part of a stage: ``dvc --version`` (its start-up) and the round-trip
 parse and dump of ``dvc.lock`` that ``dvc repro`` does for every stage it runs, timed in
@@ -83,6 +91,48 @@ def lock_round_trip(lock: str = "dvc.lock", repeat: int = 3) -> tuple[float, flo
     return statistics.median(parse), statistics.median(dump)
 
 
+STAND_IN = ("import pathlib, sys\n"
+            "for p in sys.argv[1:]:\n"
+            "    path = pathlib.Path(p)\n"
+            "    path.parent.mkdir(parents=True, exist_ok=True)\n"
+            "    path.write_text(p)\n")
+
+
+def build_stand_in(source: str, folder: str) -> None:
+    """A study of ``source``'s shape in ``folder`` whose stages (but ``code`` and
+    ``params``) only write their outputs, reproduced once (see the module docstring)."""
+    import shutil
+
+    import yaml
+
+    shutil.rmtree(folder, ignore_errors=True)
+    os.makedirs(folder)
+    shutil.copytree(os.path.join(source, "koopcli"), os.path.join(folder, "koopcli"),
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(os.path.join(source, "params.yaml"), folder)
+    pipeline = yaml.safe_load(open(os.path.join(source, "dvc.yaml"), encoding="utf-8"))
+    for name, stage in pipeline["stages"].items():
+        body = stage.get("do", stage)
+        if name in ("code", "params"):
+            body["cmd"] = body["cmd"].replace("koop ", f"{sys.executable} -m koopcli ", 1)
+            continue
+        outs = [next(iter(o)) if isinstance(o, dict) else o
+                for key in ("outs", "metrics", "plots") for o in body.get(key, [])]
+        script = os.path.join(folder, "stand_in.py")
+        body["cmd"] = f"{sys.executable} {script} " + " ".join(outs)
+    with open(os.path.join(folder, "stand_in.py"), "w", encoding="utf-8") as f:
+        f.write(STAND_IN)
+    with open(os.path.join(folder, "dvc.yaml"), "w", encoding="utf-8") as f:
+        yaml.safe_dump(pipeline, f, sort_keys=False)
+    with open(os.path.join(folder, ".dvcignore"), "w", encoding="utf-8") as f:
+        f.write("__pycache__\n")
+    for args in (["init", "--no-scm", "-q"], ["repro", "-q"]):
+        done = subprocess.run([sys.executable, "-c", WITH_C, *args], cwd=folder,
+                              capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise SystemExit(f"dvc {' '.join(args)} in {folder}: {done.stderr[-600:]}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--repeat", type=int, default=3)
@@ -92,8 +142,14 @@ def main() -> None:
                     help="another up-to-date study (say a clone of an older commit with its "
                     "outputs checked out): its cached dvc status and repro run in turn with "
                     "this one's, for a before/after on one machine")
+    ap.add_argument("--stand-in", metavar="DIR",
+                    help="build a stand-in study of --source's shape in DIR and time there")
+    ap.add_argument("--source", default=".", help="the repository --stand-in copies")
     args = ap.parse_args()
     py = sys.executable
+    if args.stand_in:
+        build_stand_in(os.path.abspath(args.source), args.stand_in)
+        os.chdir(args.stand_in)
     # the stage's command is `koop ...`: the interpreter's own bin folder first on PATH
     env = {**os.environ, "PATH": os.pathsep.join([os.path.dirname(py), os.environ["PATH"]])}
     commands = {"dvc status": ["status", "-q"], "cached dvc repro": ["repro"]}
@@ -121,9 +177,11 @@ def main() -> None:
                     if "Running stage" in out:
                         raise SystemExit(f"dvc repro ran a stage in {args.against}")
                     times.setdefault((f"{label} in {args.against}", parser), []).append(seconds)
-        seconds, _ = timed([py, "-m", "koopcli", "train", "--system", "block", "--model",
-                            "freeze"], env)
-        times.setdefault(("koop train --system block --model freeze", "-"), []).append(seconds)
+        if not args.stand_in and not os.path.isfile("stand_in.py"):
+            seconds, _ = timed([py, "-m", "koopcli", "train", "--system", "block", "--model",
+                                "freeze"], env)
+            times.setdefault(("koop train --system block --model freeze", "-"),
+                             []).append(seconds)
         seconds, _ = timed([py, "-c", WITH_C, "repro", "-s", "-f", STAGE], env)
         times.setdefault((f"dvc repro -s -f {STAGE}", "C parser"), []).append(seconds)
         if args.against:  # the same koop command, under the other study's DVC files
@@ -131,6 +189,9 @@ def main() -> None:
                                cwd=args.against)
             times.setdefault((f"dvc repro -s -f {STAGE} in {args.against}", "C parser"),
                              []).append(seconds)
+        if os.path.isfile(os.path.join("koopcli", "stages", "status.py")):
+            seconds, _ = timed([py, "-m", "koopcli", "status"], env)
+            times.setdefault(("koop status", "-"), []).append(seconds)
         seconds, _ = timed([py, "-m", "koopcli", "--help"], env)
         times.setdefault(("koop --help", "-"), []).append(seconds)
     print(f"| command | ruamel parser | median wall (s) over {args.repeat} | median CPU (s) |")

@@ -1,4 +1,5 @@
-"""The fitted models in your own code: ``koopcli.load_model(path)``.
+"""The fitted models and the trajectories in your own code: ``koopcli.load_model(path)``,
+``koopcli.load_trajectories(entry, split)``.
 
 A trained model artefact (``data/<entry>/models/<model>.zarr``) holds one fitted member per
 training seed. :func:`load_model` reads one member back as a :class:`Model`::
@@ -9,6 +10,14 @@ training seed. :func:`load_model` reads one member back as a :class:`Model`::
     model.K, model.B, model.C          # z+ = K z (+ B u), x = C z
     x_pred = model.rollout(x0, 100)    # (n_traj, 101, n_state) from initial states x0
     ahead = model.predict(x_now, 10)   # steps 1..10 from a measured state, as an MPC uses it
+
+The trajectories are stored at the output interval ``simulate.<entry>.dt`` and a model steps
+``stride`` of them (0.1 ms and 0.5 ms on the peg): :func:`load_trajectories` gives ``x`` and
+``u`` on the model's step, so they line up with ``rollout``::
+
+    data = koopcli.load_trajectories("peg", "val", model=model)   # or stride=5
+    x_pred = model.rollout(data.x[:, 0], data.x.shape[1] - 1, data.u)
+    err = x_pred - data.x                          # (n_traj, n_steps, n_state), on dt
 
 Shapes follow the study's convention: states ``(n_traj, n_state)`` (a single state
 ``(n_state,)`` gives results without the leading axis), inputs ``(n_traj, n_steps,
@@ -201,4 +210,101 @@ def load_model(path: str | Path, member: int = 0, trajectories: str | Path | Non
     )
 
 
-__all__ = ["Model", "load_model"]
+@dataclass(frozen=True)
+class Trajectories:
+    """One split of a study entry's trajectory set on a model's step.
+
+    ``x`` (n_traj, n_steps, n_state) in ``state_units``; ``u`` (n_traj, n_steps - 1,
+    n_input) in ``input_units``, ``u[:, t]`` acting from step ``t`` to ``t + 1`` (``None``
+    when the set records no input); ``t`` (n_steps,) s from 0; ``dt`` the step, s
+    (``stride`` output intervals of ``data_dt``); ``length`` (n_traj,) the samples of each
+    trajectory inside its task window (the study scores a drop up to there);
+    ``per_trajectory`` the per-drop arrays (``task_end``, ``eval_end``: sample indices on
+    this step).
+    """
+
+    entry: str
+    split: str
+    path: Path
+    x: np.ndarray
+    u: np.ndarray | None
+    t: np.ndarray
+    dt: float
+    data_dt: float
+    stride: int
+    length: np.ndarray
+    per_trajectory: dict[str, np.ndarray]
+    state_names: tuple[str, ...]
+    state_units: tuple[str, ...]
+    input_names: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
+
+
+def _stride_of(dt_model: float, data_dt: float, what: str) -> int:
+    ratio = dt_model / data_dt
+    stride = int(round(ratio))
+    if stride < 1 or abs(ratio - stride) > 1e-9 * max(ratio, 1.0):
+        raise ArtefactError(f"{what} steps {dt_model} s, not a whole number of the "
+                            f"trajectories' {data_dt} s samples")
+    return stride
+
+
+def _params_stride(params: str | Path, entry: str) -> int:
+    from koopcli.errors import KoopError
+    from koopcli.params import load_params
+
+    if not Path(params).is_file():
+        raise KoopError(f"{params}: params file not found; give stride= or model= to "
+                        "load_trajectories (the model step is train.<entry>.stride)")
+    return load_params(params, keys=(f"train.{entry}.stride",)).stride(entry)
+
+
+def load_trajectories(entry: str, split: str = "val", *, model: Model | str | Path | None = None,
+                      stride: int | None = None, data_dir: str | Path = "data",
+                      params: str | Path = "params.yaml", path: str | Path | None = None
+                      ) -> Trajectories:
+    """Split ``split`` (``"train"`` or ``"val"``) of study entry ``entry`` on a model's step.
+
+    The step is ``model``'s (a :class:`Model` or the path of a model artefact: its ``dt``
+    over the trajectories' output interval), else ``stride`` output intervals, else the
+    study's ``train.<entry>.stride`` from ``params``. ``path``: the trajectory set (default
+    ``<data_dir>/<entry>/trajectories.zarr``). Raises
+    :class:`~koopcli.errors.KoopError` for a missing or damaged set, a step that is not a
+    whole number of samples, or inputs that change inside a step.
+    """
+    from koopcli.errors import KoopError
+    from koopcli.io.artefacts import read_trajectories, trajectories_path
+
+    if split not in ("train", "val"):
+        raise KoopError(f"split: {split!r} is not a split; choose 'train' or 'val'")
+    source = Path(path) if path is not None else trajectories_path(Path(data_dir), entry)
+    data = read_trajectories(source, entry)
+    data_dt = float(data.attrs["dt"])
+    if isinstance(model, str | Path):
+        model = load_model(model)
+    steps = {}
+    if model is not None:
+        steps["model"] = _stride_of(model.dt, data_dt, f"{model.path}")
+    if stride is not None:
+        if int(stride) != stride or stride < 1:
+            raise KoopError(f"stride={stride!r} must be an integer >= 1")
+        steps["stride"] = int(stride)
+    if len(set(steps.values())) > 1:
+        raise KoopError(f"model= steps {steps['model']} samples but stride={stride}; give one")
+    step = next(iter(steps.values())) if steps else _params_stride(params, entry)
+    try:
+        on_step = getattr(data, split).strided(step)
+    except ValueError as exc:
+        raise KoopError(f"{source}: {exc}") from None
+    names = {k: _names(data.attrs, k)
+             for k in ("state_names", "state_units", "input_names", "input_units")}
+    return Trajectories(
+        entry=entry, split=split, path=source, x=np.asarray(on_step.x),
+        u=None if on_step.u is None else np.asarray(on_step.u),
+        t=np.asarray(on_step.t), dt=data_dt * step, data_dt=data_dt,
+        stride=step, length=on_step.length(), per_trajectory=dict(on_step.per_trajectory),
+        **names,
+    )
+
+
+__all__ = ["Model", "Trajectories", "load_model", "load_trajectories"]

@@ -71,53 +71,110 @@ def _os_error_line(exc: OSError) -> str:
     return f"{where}: {why}"
 
 
+CARRIED = {"params": "--params", "data_dir": "--data-dir"}
+"""Options a suggested command repeats when the user gave them (``koopcli.errors.koop_command``)."""
+
+
+def _given_options(func: Callable[..., Any], kwargs: dict[str, Any]) -> tuple[str, ...]:
+    """The argv words of the :data:`CARRIED` options in ``kwargs`` that differ from their
+    defaults in ``func``'s signature."""
+    import inspect
+
+    words: list[str] = []
+    parameters = inspect.signature(func).parameters
+    for name, flag in CARRIED.items():
+        if name in kwargs and name in parameters:
+            default = parameters[name].default
+            if kwargs[name] is not None and Path(kwargs[name]) != Path(default):
+                words += [flag, str(kwargs[name])]
+    return tuple(words)
+
+
 def user_errors(func: F) -> F:
-    """Turn ``KoopError`` (bad params, paths, artefacts) into exit code 2 with one line each."""
+    """Turn ``KoopError`` (bad params, paths, artefacts) into exit code 2 with one line each.
+
+    While the command runs, the options it was given that a suggested command must repeat
+    (``--params``, ``--data-dir``) are in ``koopcli.errors.COMMAND_OPTIONS``."""
 
     @wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from koopcli.errors import KoopError
+        from koopcli.errors import COMMAND_OPTIONS, KoopError
 
+        token = COMMAND_OPTIONS.set(_given_options(func, kwargs))
         try:
             return func(*args, **kwargs)
         except KoopError as exc:
             _fail(str(exc))
+        except BrokenPipeError:  # `koop params | head`: the reader left, nothing to say
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise typer.Exit(0) from None
         except OSError as exc:
             # writes are translated where they happen (koopcli.io.store); this is the rest
             _fail(_os_error_line(exc))
         except KeyboardInterrupt:
             print("interrupted; completed artefacts were left as they were", file=sys.stderr)
             raise typer.Exit(130) from None
+        finally:
+            COMMAND_OPTIONS.reset(token)
 
     return wrapper  # type: ignore[return-value]
 
 
 @contextmanager
 def _writing(*outputs: Path) -> Any:
-    """Hold the write lock of every output of a command, so two runs cannot interleave."""
+    """Hold the write lock of every output of a command, so two runs cannot interleave.
+
+    Folders made for the outputs (``data/<entry>/`` of a first run) are removed again, when
+    empty, if the command fails: a failed run leaves nothing behind."""
     from contextlib import ExitStack
 
     from koopcli.io.store import output_lock
 
-    with ExitStack() as stack:
-        for out in outputs:
-            stack.enter_context(output_lock(out))
-        yield
+    made = []
+    for out in outputs:
+        folder = Path(out).absolute().parent
+        while not folder.exists() and folder != folder.parent:
+            made.append(folder)
+            folder = folder.parent
+    try:
+        with ExitStack() as stack:
+            for out in outputs:
+                stack.enter_context(output_lock(out))
+            yield
+    except BaseException:
+        for folder in sorted(set(made), key=lambda f: len(f.parts), reverse=True):
+            try:
+                folder.rmdir()  # only if empty: what another writer put there stays
+            except OSError:
+                pass
+        raise
 
 
-def _load(params: Path, entry: str | None = None, model: str | None = None) -> Any:
-    from koopcli.errors import ParamsError
-    from koopcli.params import load_params
+def _load(params: Path, entry: str | None = None, model: str | None = None,
+          stage: str | None = None) -> Any:
+    """The params file, validated; ``stage``: only as far as that stage kind reads it, and
+    handed back as the view of its declared keys (``koopcli.stages.contract``)."""
+    from koopcli.errors import ParamsError, did_you_mean
 
-    p = load_params(params)
+    if stage is None:
+        from koopcli.params import load_params
+
+        p = load_params(params)
+    else:
+        from koopcli.stages import contract
+
+        declared = contract.declaration(stage)
+        p = contract.validate(declared, params, entry, model)
     if entry is not None and entry not in p.systems:
         raise ParamsError(f"--system: {entry!r} is not a study entry; choose one of "
-                          f"{sorted(p.systems)}")
+                          f"{sorted(p.systems)}{did_you_mean(entry, p.systems)}")
     known = p.all_models if entry is None else p.models_of(entry)  # entry: its own too
     if model is not None and model not in known:
         raise ParamsError(f"--model: {model!r} is not in the study; choose one of "
-                          f"{list(known)}")
-    return p
+                          f"{list(known)}{did_you_mean(model, known)}")
+    return p if stage is None else contract.scope(p, declared, declared.where, entry, model)
 
 
 @app.command()
@@ -143,7 +200,7 @@ def simulate(
     from koopcli.io import artefacts as a
     from koopcli.stages import simulate as stage
 
-    p = _load(params, system)
+    p = _load(params, system, stage="simulate")
     out = out or a.trajectories_path(data_dir, system)
     with _writing(out):
         summary = stage.run(p, system, out, a.timing_path(data_dir, system, "simulate"),
@@ -169,7 +226,7 @@ def cluster_rbf(
     from koopcli.io import artefacts as a
     from koopcli.stages import cluster_rbf as stage
 
-    p = _load(params, system, model)
+    p = _load(params, system, model, stage="cluster-rbf")
     out = out or a.rbf_path(data_dir, system, model)
     with _writing(out):
         s = stage.run(p, system, model, trajectories or a.trajectories_path(data_dir, system),
@@ -199,7 +256,7 @@ def train(
     from koopcli.models import get_model
     from koopcli.stages import train as stage
 
-    p = _load(params, system, model)
+    p = _load(params, system, model, stage="train")
     out = out or a.model_path(data_dir, system, model)
     spec = get_model(model)
     if rbf is None and spec.uses_rbf:
@@ -237,7 +294,7 @@ def evaluate(
     from koopcli.io import artefacts as a
     from koopcli.stages import evaluate as stage
 
-    p = _load(params, system)
+    p = _load(params, system, stage="evaluate")
     metrics = metrics or a.metrics_path(data_dir, system)
     out = out or a.eval_path(data_dir, system)
     with _writing(out, metrics):
@@ -280,15 +337,15 @@ def export(
     from koopcli.io import artefacts as a
     from koopcli.stages import export as stage
 
-    p = _load(params, system, model)
+    p = _load(params, system, model, stage="export")
     model_path = model_path or a.model_path(data_dir, system, model)
     trajectories = trajectories or a.trajectories_path(data_dir, system)
     out = out or stage.export_path(data_dir, system, model, format)
     if format not in stage.FORMATS:
-        from koopcli.errors import KoopError
+        from koopcli.errors import KoopError, did_you_mean
 
         raise KoopError(f"--format: {format!r} is not a format; choose one of "
-                        f"{list(stage.FORMATS)}")
+                        f"{list(stage.FORMATS)}{did_you_mean(format, stage.FORMATS)}")
     stage.check_current(p, system, model, model_path, trajectories)
     with _writing(out):
         s = stage.run(model_path, out, format, member, trajectories)
@@ -309,24 +366,29 @@ def report(
     """Self-contained HTML report and Markdown summary from whatever artefacts exist."""
     from koopcli.stages import report as stage
 
-    p = _load(params)
+    p = _load(params, stage="report")
     written = stage.run(p, data_dir, out_dir)
     print("wrote " + ", ".join(str(w) for w in written))
 
 
 @app.command("digest-code")
 @user_errors
-def digest_code(data_dir: DataOpt = Path("data"), out: PathOpt = None) -> None:
+def digest_code(
+    params: ParamsOpt = Path("params.yaml"),
+    data_dir: DataOpt = Path("data"),
+    out: PathOpt = None,
+) -> None:
     """Digest the code each stage family runs -> data/code/<family>.json.
 
-    The stages of dvc.yaml depend on their family's file instead of listing code paths:
-    a code change reruns the stages whose code it touched (koopcli/stages/code_digest.py)."""
+    A family's code is measured from the source of the koopcli/ folder here: the modules its
+    stage imports and the registry entries it looks up (koopcli/stages/code_digest.py). The
+    stages of dvc.yaml depend on their family's file: a code change reruns the stages whose
+    code it touched."""
     from koopcli.io import artefacts as a
     from koopcli.stages import code_digest as stage
-    from koopcli.systems import MODULES
 
     out = out or a.code_dir(data_dir)
-    counts = stage.run(out, MODULES)
+    counts = stage.run(out, params)
     print(f"wrote {out}: {len(counts)} families, "
           + ", ".join(f"{name} {n}" for name, n in counts.items()) + " files")
 
@@ -348,6 +410,20 @@ def digest_params(
     out = out or a.params_dir(data_dir)
     n = stage.run(params, out)
     print(f"wrote {out}: the params of {n} stages")
+
+
+@app.command()
+@user_errors
+def status() -> None:
+    """Which stages the next `dvc repro` reruns, and why, before anything runs.
+
+    After an edit of params.yaml or of the code: each stage whose params keys changed (named),
+    whose code changed (the files named), that reads the output of a stage that reruns, or
+    that DVC reports changed (a data file, a missing output). Run where dvc.yaml is; reads
+    params.yaml and data/params, data/code as the last `dvc repro` left them."""
+    from koopcli.stages import status as stage
+
+    print(stage.describe(stage.plan(Path.cwd(), Path("params.yaml"))))
 
 
 @app.command("sweep-report")
@@ -389,7 +465,7 @@ def control(
     from koopcli.io import artefacts as a
     from koopcli.stages import control as stage
 
-    p = _load(params, system)
+    p = _load(params, system, stage="control")
     p.control(system)
     out_dir = out_dir or stage.control_dir(data_dir, system)
     metrics = metrics or stage.control_metrics_path(data_dir, system)
@@ -417,21 +493,17 @@ def params_(
     section: Annotated[str | None, typer.Argument(
         help="a dotted section to show, e.g. train.peg.dkn")] = None,
 ) -> None:
-    """Every param a stage reads, resolved: params.yaml plus the code defaults it leaves out.
+    """Every param a stage reads, resolved: params.yaml plus the code defaults it leaves out,
+    each with what it means and its unit (the comments; the output is YAML).
 
     A key shown here but absent from params.yaml is swept with a leading +, as in
     `dvc exp run -S '+train.peg.dkn.lr=3e-4'`.
     """
-    import yaml
+    from koopcli.params import lookup, render
 
-    from koopcli.errors import ParamsError
-
-    node: Any = _load(params).resolved()
-    for part in section.split(".") if section else []:
-        if not isinstance(node, dict) or part not in node:
-            raise ParamsError(f"{section}: no such section in the resolved params")
-        node = node[part]
-    print(yaml.safe_dump(node, sort_keys=False, default_flow_style=None).rstrip())
+    p = _load(params)
+    node, doc = lookup(p.resolved(), p.descriptions(), section)
+    print("\n".join(render(node, doc)))
 
 
 @app.command("list")
@@ -440,20 +512,19 @@ def list_(params: ParamsOpt = Path("params.yaml")) -> None:
     """The registries (systems, dictionaries, models) and the study entries of the params."""
     from koopcli.models import MODELS
     from koopcli.observables import DICTIONARIES
+    from koopcli.params import plain_doc
     from koopcli.systems import MODULES
 
-    def first_line(obj: Any) -> str:
-        return (obj.__doc__ or "").strip().splitlines()[0] if obj.__doc__ else ""
-
+    width = max(len(n) for n in (*MODULES, *DICTIONARIES, *MODELS)) + 2
     print("systems (simulate.<entry> picks one through `systems`):")
     for name, cls in MODULES.items():
-        print(f"  {name:<12} {first_line(cls)}")
+        print(f"  {name:<{width}}{plain_doc(cls.__doc__)}")
     print("dictionaries (observables a lift is built from):")
     for name, cls in DICTIONARIES.items():
-        print(f"  {name:<12} {first_line(cls)}")
+        print(f"  {name:<{width}}{plain_doc(cls.__doc__)}")
     print("models (`models`, or `rbf_models` for those that lift with an RBF set):")
     for name, spec in MODELS.items():
-        print(f"  {name:<12} {spec.role:<9} {spec.description}")
+        print(f"  {name:<{width}}{spec.role:<10}{spec.description}")
     if params.is_file():
         p = _load(params)
         entries = ", ".join(f"{k} ({v})" for k, v in p.systems.items())

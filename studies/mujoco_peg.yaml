@@ -34,12 +34,7 @@ cluster_rbf:
 train:
   peg_mj:
     stride: 2
-    freeze: {}
-    cv: {}
-    dmd: {}
     knn: {k: 5}
-    knn_state: {}
     poly: {degree: 3}
     rbf: {ridge: 1.0e-6}
-    rbf_ms: {}
 evaluate: {horizons: [10, 25, 75], n_boot: 1000, measured: {horizons: [10, 20, 50]}}

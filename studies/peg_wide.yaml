@@ -55,17 +55,7 @@ cluster_rbf:
 train:
   peg_wide:
     stride: 5
-    freeze: {}
-    cv: {}
-    knn_state: {}
-    rbf_ms: {}
-    poly_ms: {}
-    dmd: {}
-    knn: {}
-    poly: {}
-    rbf: {}
     rbf_large: {ridge: 1.0e-08}
-    rbf_uniform: {}
     dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 6}
     combined: {windows_per_epoch: 4096, max_epochs: 6}
 evaluate:

@@ -27,11 +27,7 @@ cluster_rbf:
 train:
   oscillator:
     stride: 1
-    freeze: {}
-    cv: {}
-    dmd: {}
     knn: {k: 3}
     poly: {degree: 3}
     rbf: {ridge: 1.0e-8}
-    rbf_ms: {}
 evaluate: {horizons: [10, 50], n_boot: 500, measured: {horizons: [5, 10, 20]}}

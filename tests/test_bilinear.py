@@ -170,7 +170,8 @@ def test_bilinear_models_belong_to_their_entries_only():
 
 @pytest.mark.parametrize("change, message", [
     (lambda r: r["bilinear"].update(bases=["knn"]), "bilinear.bases: 'knn' has no bilinear"),
-    (lambda r: r["bilinear"].update(bases=["rbf", "poly"]), "train.block_u.poly_bl: missing"),
+    # dmd_bl's block stays while dmd is no longer a base (an absent block takes the defaults)
+    (lambda r: r["bilinear"].update(bases=["rbf", "poly"]), "train.block_u.dmd_bl: not a model"),
     (lambda r: r["bilinear"].update(entries=["nope"]), "bilinear.entries: 'nope' is not in"),
     (lambda r: r["train"]["block"].update(rbf_bl={}), "train.block.rbf_bl: not a model"),
     (lambda r: r["bilinear"].update(bases=["rbf_ms"]), "bilinear.bases: 'rbf_ms' has no"),

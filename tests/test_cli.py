@@ -120,29 +120,62 @@ def test_unknown_entry_and_model_name_the_choices(tiny_params: Path) -> None:
     one_error_line(koop("train", "--model", "dkn", "--params", tiny_params), "'dkn'")
 
 
+def test_unknown_names_suggest_the_closest(tiny_params: Path) -> None:
+    one_error_line(koop("simulate", "--system", "blok", "--params", tiny_params),
+                   "choose one of ['block']; did you mean 'block'?")
+    one_error_line(koop("train", "--model", "rbf_unifrom", "--params", tiny_params),
+                   "did you mean 'rbf_uniform'?")
+    one_error_line(koop("params", "--params", tiny_params, "train.block.rbff"),
+                   "did you mean 'rbf'?")
+    one_error_line(koop("params", "--params", tiny_params, "trian"), "did you mean 'train'?")
+
+
 def test_cluster_rbf_for_a_model_without_rbfs(tmp_path: Path, tiny_params: Path) -> None:
     result = koop("cluster-rbf", "--model", "dmd", "--params", tiny_params, "--data-dir", tmp_path)
     one_error_line(result, "cluster_rbf.block.dmd: missing", "rbf_models")
 
 
 def test_missing_artefacts_name_the_path_and_the_command(tmp_path: Path, tiny_params: Path) -> None:
+    """The suggested command carries the --params and --data-dir the user gave (issue 32)."""
     args = ["--params", tiny_params, "--data-dir", tmp_path]
+    given = f"--params {tiny_params} --data-dir {tmp_path}"
     one_error_line(
         koop("cluster-rbf", *args),
         f"{tmp_path / 'block' / 'trajectories.zarr'}: not found; run `koop simulate --system "
-        "block` first",
+        f"block {given}` first",
     )
     assert koop("simulate", *args).exit_code == 0
     one_error_line(
         koop("train", "--model", "rbf_uniform", *args),
         f"{tmp_path / 'block' / 'rbf' / 'rbf_uniform.zarr'}: not found; run `koop cluster-rbf "
-        "--system block --model rbf_uniform` first",
+        f"--system block --model rbf_uniform {given}` first",
     )
     one_error_line(
         koop("evaluate", *args),
         f"{tmp_path / 'block' / 'models' / 'freeze.zarr'}: not found; run `koop train "
-        "--system block --model freeze` first",
+        f"--system block --model freeze {given}` first",
     )
+
+
+def test_a_suggested_command_repeats_only_the_options_given(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    from koopcli.errors import COMMAND_OPTIONS, koop_command
+
+    monkeypatch.chdir(tmp_path)
+    write_params(tmp_path / "params.yaml", tiny_params_dict())
+    one_error_line(koop("cluster-rbf"), "run `koop simulate --system block` first")
+    one_error_line(koop("cluster-rbf", "--data-dir", "my data"),
+                   "run `koop simulate --system block --data-dir 'my data'` first")
+    assert COMMAND_OPTIONS.get() == ()  # reset after the command
+    assert koop_command("train", "--system", "peg") == "`koop train --system peg`"
+
+
+def test_a_failed_command_leaves_no_folder_behind(tmp_path: Path, tiny_params: Path) -> None:
+    """A first run into a new data dir that fails removes the folders it made (issue 32)."""
+    data = tmp_path / "new" / "data"
+    one_error_line(koop("cluster-rbf", "--params", tiny_params, "--data-dir", data), "not found")
+    assert not (tmp_path / "new").exists()
 
 
 def test_data_dir_that_is_a_file_exit_2(tmp_path: Path, tiny_params: Path) -> None:
@@ -165,6 +198,64 @@ def test_bad_peg_physics_exit_2(tmp_path: Path) -> None:
         "simulate.peg.chamfer_angle_deg",
         n_lines=None,
     )
+
+
+# --- koop params and koop list: what each key means -----------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_params_prints_each_key_with_its_description_as_yaml(tiny_params: Path) -> None:
+    import yaml
+
+    from koopcli.params import load_params
+
+    result = koop("params", "--params", tiny_params, "train.block.rbf")
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert "ridge: 1.0e-08" in lines
+    ridge = lines.index("ridge: 1.0e-08")
+    assert lines[ridge - 1].startswith("# ") and "Tikhonov" in result.stdout
+    resolved = load_params(tiny_params).resolved()
+    assert yaml.safe_load(result.stdout) == resolved["train"]["block"]["rbf"]
+    every = koop("params", "--params", tiny_params)
+    assert yaml.safe_load(every.stdout) == resolved
+    assert "# output sample interval, s" in every.stdout        # units from the code
+    assert "# model step = stride x simulate.block.dt" in every.stdout
+
+
+def test_params_names_the_state_of_each_entry_of_a_vector_weight() -> None:
+    result = koop("params", "--params", ROOT / "params.yaml", "control.peg_u")
+    assert result.exit_code == 0, result.output
+    out = result.stdout.splitlines()
+    q = out.index("q:")
+    labels = [line.split("#")[1].strip() for line in out[q + 1:q + 7]]
+    assert labels == ["x", "y - y_ref", "theta", "xdot", "ydot", "thetadot"]
+    r = out.index("r_input:")
+    assert [line.split("#")[1].strip() for line in out[r + 1:r + 3]] == ["Fx", "Fy"]
+
+
+def test_params_of_a_recorded_entry_shows_its_path(tmp_path: Path) -> None:
+    raw = tiny_params_dict()
+    raw["systems"] = {"osc": "recorded"}
+    raw["simulate"] = {"osc": {"path": "recordings/osc", "states": ["q"], "units": ["m"]}}
+    raw["cluster_rbf"] = {"osc": raw["cluster_rbf"]["block"]}
+    raw["train"] = {"osc": raw["train"]["block"]}
+    params = write_params(tmp_path / "params.yaml", raw)
+    result = koop("params", "--params", params, "simulate.osc")
+    assert result.exit_code == 0, result.output
+    assert "path: recordings/osc" in result.stdout.splitlines()
+
+
+def test_list_prints_plain_one_line_descriptions() -> None:
+    result = koop("list", "--params", ROOT / "params.yaml")
+    assert result.exit_code == 0, result.output
+    assert "A peg dropped onto a chamfered hole." in result.stdout
+    for line in result.stdout.splitlines():
+        assert ":class:" not in line and "``" not in line and ":func:" not in line, line
+    rows = [line for line in result.stdout.splitlines() if line.startswith("  ")]
+    starts = {len(line) - len(line[2:].lstrip()) + len(line[2:].split()[0]) for line in rows}
+    assert all(line[2:].split()[0] for line in rows) and len(starts) > 0
 
 
 # --- the whole tiny study ----------------------------------------------------------------
@@ -233,14 +324,14 @@ def test_artefacts_hold_what_the_stages_promise(tiny_study: Study) -> None:
 
 
 def test_report_without_evaluations_says_what_is_missing(tmp_path: Path, tiny_params: Path) -> None:
+    """Nothing evaluated: exit 2 naming what to run (issue 32), nothing written."""
     data, out = tmp_path / "data", tmp_path / "r"
     result = koop("report", "--params", tiny_params, "--data-dir", data, "--out-dir", out)
-    assert result.exit_code == 0, result.output
-    assert "no trajectories" in (out / "report.md").read_text()
+    one_error_line(result, "nothing to report", "koop evaluate --system block")
+    assert not (out / "report.md").exists()
     assert koop("simulate", "--params", tiny_params, "--data-dir", data).exit_code == 0
     result = koop("report", "--params", tiny_params, "--data-dir", data, "--out-dir", out)
-    assert result.exit_code == 0, result.output
-    assert "No evaluated models for this entry yet." in (out / "report.md").read_text()
+    one_error_line(result, "nothing to report")
 
 
 # --- stale and corrupt artefacts --------------------------------------------------------
@@ -264,7 +355,8 @@ def test_model_of_other_params_is_stale(tiny_study: Study, tmp_path: Path) -> No
     one_error_line(
         koop("evaluate", *common(study)),
         "knn.zarr: stale",
-        "rerun `koop train --system block --model knn`",
+        f"rerun `koop train --system block --model knn --params {study.params} --data-dir "
+        f"{study.data}`",
     )
     assert koop("train", "--model", "knn", *common(study)).exit_code == 0
     assert koop("evaluate", *common(study)).exit_code == 0
@@ -293,7 +385,8 @@ def test_corrupt_model_attributes_exit_2(tiny_study: Study, tmp_path: Path) -> N
     del group.attrs["stride"]
     one_error_line(
         koop("evaluate", *common(study)),
-        "poly.zarr: has no attribute 'stride'; rerun `koop train --system block --model poly`",
+        "poly.zarr: has no attribute 'stride'; rerun `koop train --system block --model poly "
+        f"--params {study.params} --data-dir {study.data}`",
     )
 
 

@@ -4,6 +4,7 @@ what its command reads and writes."""
 from __future__ import annotations
 
 import itertools
+import json
 import os
 import re
 import shutil
@@ -160,25 +161,28 @@ def test_device_is_only_in_deep_model_blocks() -> None:
     for entry, block in PARAMS["train"].items():
         for model, config in block.items():
             if isinstance(config, dict) and "device" in config:
-                assert MODELS[model].deep, f"train.{entry}.{model}.device"
+                assert MODELS[model].uses_torch, f"train.{entry}.{model}.device"
 
 
 def test_code_is_one_digest_per_stage_and_only_the_code_stage_reads_the_package() -> None:
-    """Each stage depends on the digest of its family's code (data/code/<family>.json, written
-    by the `code` stage), never on code paths itself; every family holds io and params."""
+    """Each stage depends on the digest of its family's code (data/code/<family>.json,
+    written by the `code` stage, one per entry for the entry's stages), never on code paths
+    itself; every family holds io and params."""
     assert paths(STAGES["code"]["deps"]) == ["koopcli"]
     assert paths(STAGES["code"]["outs"]) == [str(a.code_dir(Path("data")))]
-    families = cd.family_names(MODULES)
+    families = {name.removesuffix(".json"): json.loads(text)["files"]
+                for name, text in cd.texts(ROOT / "koopcli", PARAMS["systems"]).items()}
     for name in set(STAGES) - {"code"}:
-        for deps in expanded(name, "deps"):
+        for deps, values in zip(expanded(name, "deps"), instances(name), strict=True):
             assert not [d for d in deps if d.startswith("koopcli")], name
             digests = [d for d in deps if d.startswith("data/code/")]
             assert len(digests) == 1, (name, digests)
             family = Path(digests[0]).stem
             assert family in families, (name, family)
             kind = "train" if name.startswith("train") else name
-            assert family == kind or family.startswith(f"{kind}-"), (name, family)
-            assert {"io", "params.py"} <= set(families[family]), family
+            entry = values.get("key") or values.get("item.system")
+            assert family == (f"{kind}-{entry}" if entry else kind), (name, family)
+            assert {"koopcli/io/store.py", "koopcli/params.py"} <= set(families[family])
 
 
 def test_commands_are_koop_commands_with_real_options() -> None:
@@ -251,7 +255,7 @@ def test_params_is_one_slice_per_stage_and_only_the_params_stage_reads_params_ya
     assert stage["params"] == [{"params.yaml": None}]
     assert paths(stage["deps"]) == ["data/code/params.json"]
     assert paths(stage["outs"]) == [str(a.params_dir(Path("data")))]
-    assert params_keys(STAGES["code"]) == []
+    assert params_keys(STAGES["code"]) == list(cd.PARAMS_KEYS)  # its families' entries
 
 
 STUDY_FILES = ["params.yaml", "ci/smoke-params.yaml",
@@ -285,14 +289,18 @@ def test_each_stage_depends_on_its_own_slice(params_file: str) -> None:
 
 @pytest.mark.parametrize("module", sorted(MODULES))
 def test_the_system_stages_of_every_module_have_a_digest(module: str) -> None:
-    """Simulate and evaluate of an entry on ``module`` depend on its own family files."""
+    """The stages of an entry on ``module`` depend on the entry's own family files, which
+    take that system's registry entry (and no other system's)."""
     params = {**PARAMS, "systems": {"entry": module}}
-    families = cd.family_names(MODULES)
-    for name in ("simulate", "evaluate"):
-        (deps,) = expanded(name, "deps", params)
-        (digest,) = [d for d in deps if d.startswith("data/code/")]
-        assert Path(digest).stem == f"{name}-{module}"
-        assert f"systems/{module}" in families[f"{name}-{module}"]
+    texts = cd.texts(ROOT / "koopcli", {"entry": module})
+    for name in ("simulate", "evaluate", "cluster-rbf", "train"):
+        for deps in expanded(name, "deps", params):
+            (digest,) = [d for d in deps if d.startswith("data/code/")]
+            kind = "train" if name.startswith("train") else name
+            assert Path(digest).stem == f"{kind}-entry"
+            lookups = json.loads(texts[f"{kind}-entry.json"])["lookups"]
+            others = {MODULES.ref(m) for m in MODULES} - {MODULES.ref(module)}
+            assert MODULES.ref(module) in lookups and not others & set(lookups)
 
 
 @pytest.mark.skipif(not Path(DVC_BIN).exists(), reason="needs dvc")

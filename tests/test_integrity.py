@@ -67,7 +67,7 @@ def test_flipped_byte_in_a_trajectory_chunk(study: Study) -> None:
     one_error_line(
         koop("cluster-rbf", "--model", "rbf", *common(study)),
         "trajectories.zarr: array 'train/x' has a corrupt chunk",
-        "rerun `koop simulate --system block`",
+        "rerun `koop simulate --system block --params",
     )
     assert file_digest(rbf) == before
 
@@ -83,7 +83,7 @@ def test_flipped_byte_in_the_packed_file(study: Study) -> None:
     one_error_line(
         koop("cluster-rbf", "--model", "rbf", *common(study)),
         "trajectories.zarr: array 'train/x' has a corrupt chunk",
-        "rerun `koop simulate --system block`",
+        "rerun `koop simulate --system block --params",
     )
 
 
@@ -98,7 +98,7 @@ def test_truncated_packed_artefact(study: Study, keep: float) -> None:
     one_error_line(
         koop("evaluate", *common(study)),
         f"{path}: not a packed zarr artefact (not a readable zip: truncated or overwritten)",
-        "rerun `koop train --system block --model dmd`",
+        "rerun `koop train --system block --model dmd --params",
     )
     assert metrics.read_bytes() == before
 
@@ -117,7 +117,7 @@ def test_missing_trajectory_chunk(study: Study) -> None:
     one_error_line(
         koop("cluster-rbf", "--model", "rbf", *common(study)),
         "array 'train/x' is missing 1 of 1 chunks",
-        "rerun `koop simulate --system block`",
+        "rerun `koop simulate --system block --params",
     )
 
 
@@ -129,7 +129,7 @@ def test_missing_chunk_of_a_model(study: Study) -> None:
     one_error_line(
         koop("evaluate", *common(study)),
         "rbf.zarr: array 'member0/K' is missing",
-        "rerun `koop train --system block --model rbf`",
+        "rerun `koop train --system block --model rbf --params",
     )
     assert metrics.read_bytes() == before
 
@@ -147,7 +147,7 @@ def test_nan_in_K_is_refused_at_load(study: Study) -> None:
     one_error_line(
         koop("evaluate", *common(study)),
         "dmd.zarr: array 'member0/K' holds non-finite values",
-        "rerun `koop train --system block --model dmd`",
+        "rerun `koop train --system block --model dmd --params",
     )
 
 
@@ -199,14 +199,14 @@ METADATA = {
     # artefact -> (its path under data/block, the command that reads it, what remakes it,
     # the zarr.json of its root group, of a nested group and of an array)
     "trajectories": ("trajectories.zarr", ["cluster-rbf", "--model", "rbf"],
-                     "`koop simulate --system block`",
+                     "`koop simulate --system block --params",
                      {"root": "zarr.json", "nested": "train/zarr.json",
                       "array": "val/x/zarr.json"}),
     "rbf": ("rbf/rbf.zarr", ["train", "--model", "rbf"],
-            "`koop cluster-rbf --system block --model rbf`",
+            "`koop cluster-rbf --system block --model rbf --params",
             {"root": "zarr.json", "nested": "member0/zarr.json",
              "array": "member0/centers/zarr.json"}),
-    "model": ("models/dmd.zarr", ["evaluate"], "`koop train --system block --model dmd`",
+    "model": ("models/dmd.zarr", ["evaluate"], "`koop train --system block --model dmd --params",
               {"root": "zarr.json", "nested": "member0/lift/zarr.json",
                "array": "member0/K/zarr.json"}),
 }
@@ -228,7 +228,8 @@ def test_damaged_metadata_is_one_error_line(study: Study, artefact: str, where: 
     before = metrics.read_bytes()
     one_error_line(
         koop(*command, *common(study)),
-        f"{path}: metadata file {files[where]!r}", f"rerun {remake} to remake it",
+        f"{path}: metadata file {files[where]!r}", f"rerun {remake} {study.params} --data-dir "
+        f"{study.data}` to remake it",
     )
     assert metrics.read_bytes() == before
 
@@ -278,7 +279,7 @@ def test_rbf_set_of_other_params_is_stale(study: Study) -> None:
     one_error_line(
         koop("train", "--model", "rbf", *common(study)),
         "rbf.zarr: stale, it was fitted with other cluster_rbf.block.rbf params",
-        "rerun `koop cluster-rbf --system block --model rbf`",
+        "rerun `koop cluster-rbf --system block --model rbf --params",
     )
 
 

@@ -156,6 +156,7 @@ def test_scene_mismatches_exit_2_and_write_nothing(tmp_path: Path, over: dict,
     errors = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == 1 and needle in errors[0], result.stderr
     assert not (tmp_path / "data" / "peg_mj" / "trajectories.zarr").exists()
+    assert not (tmp_path / "data").exists()  # no empty entry folder either (issue 32)
 
 
 def test_a_broken_mjcf_file_exit_2(tmp_path: Path) -> None:
@@ -186,3 +187,64 @@ def test_a_dask_cluster_writes_the_in_process_bytes(tmp_path: Path) -> None:
     assert summary["workers"] == 2
     assert tree_digest(remote) == tree_digest(local)
     assert read_trajectories(local, "peg_mj").train.u.shape == (6, 50, 1)
+
+
+# --- actuators without names (gymnasium's hopper): by index or by the joint they drive --
+
+UNNAMED = """<mujoco>
+  <option timestep="0.001" gravity="0 0 0"/>
+  <worldbody>
+    <body name="ball">
+      <joint name="slide_x" type="slide" axis="1 0 0"/>
+      <joint name="slide_z" type="slide" axis="0 0 1"/>
+      <geom type="sphere" size="0.05" mass="2"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor joint="slide_x"/>
+    <motor joint="slide_z" gear="2"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def unnamed_scene(tmp_path: Path, actuators: list) -> MujocoScene:
+    (tmp_path / "unnamed.xml").write_text(UNNAMED)
+    return MujocoScene(MujocoConfig.model_validate({
+        "mjcf": str(tmp_path / "unnamed.xml"), "state_qpos": [0, 1], "state_qvel": [0, 1],
+        "state_names": ["x", "z", "xdot", "zdot"], "state_units": ["m", "m", "m/s", "m/s"],
+        "pose": ["x", "z"], "qpos_low": [0, 0], "qpos_high": [0, 0], "qvel_low": [0, 0],
+        "qvel_high": [0, 0], "actuators": actuators, "duration": 0.02, "dt": 0.001,
+        "excitation": {"u_max": [1.0] * len(actuators)}}))
+
+
+def test_actuators_without_names_are_driven_by_joint_or_index(tmp_path: Path) -> None:
+    """u[0] drives the joint slide_z (gear 2: 2 N per unit on 2 kg), u[1] the actuator of
+    index 0 (slide_x): each axis accelerates as its own force over the mass."""
+    sim = unnamed_scene(tmp_path, ["slide_z", 0])
+    assert sim.input_names == ("slide_z", "actuator0")
+    t = sim.config.time_grid()
+    u = np.zeros((1, t.size - 1, 2))
+    u[..., 0], u[..., 1] = 0.5, 1.0   # z: 0.5 * 2 N / 2 kg; x: 1 N / 2 kg
+    x = sim.simulate_with_input(np.zeros((1, 4)), t, u).x[0]
+    np.testing.assert_allclose(x[:, 3], 0.5 * t, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(x[:, 2], 0.5 * t, rtol=1e-9, atol=1e-12)
+    swapped = unnamed_scene(tmp_path, [0, "slide_z"])
+    np.testing.assert_array_equal(swapped.simulate_with_input(np.zeros((1, 4)), t,
+                                                              u[..., ::-1]).x[0], x)
+
+
+@pytest.mark.parametrize(("actuators", "needle"), [
+    (["thigh_joint"], "no actuator 'thigh_joint' (actuators: 0: (no name) on joint slide_x, "
+                      "1: (no name) on joint slide_z)"),
+    ([2], "no actuator of index 2"),
+    (["slide_x", 0], "names one actuator twice"),
+])
+def test_an_actuator_the_scene_lacks_lists_what_it_has(tmp_path: Path, actuators: list,
+                                                       needle: str) -> None:
+    from koopcli.errors import SimulationError
+
+    sim = unnamed_scene(tmp_path, actuators)
+    with pytest.raises(SimulationError) as info:
+        sim.model()
+    assert needle in str(info.value)

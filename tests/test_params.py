@@ -38,15 +38,20 @@ def test_shipped_params_validate(path: Path) -> None:
             assert isinstance(config, MODELS[model].estimator.Config)
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
-def test_shipped_params_name_every_model_and_rbf_set_of_each_entry(path: Path) -> None:
+STUDIES = [*SHIPPED, *sorted((ROOT / "studies").glob("*.yaml"))]
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=lambda p: p.name)
+def test_shipped_params_name_every_rbf_set_and_no_empty_model_block(path: Path) -> None:
+    """Every entry states its stride and RBF sets; no model block is an empty ``{}`` (an
+    absent block takes the code defaults: issue 33)."""
     raw = yaml.safe_load(path.read_text())
     assert isinstance(raw["systems"], dict)
     for entry in raw["systems"]:
         assert entry in raw["simulate"]
         assert "stride" in raw["train"][entry]
-        for model in raw["models"] + raw["rbf_models"]:
-            assert model in raw["train"][entry], f"train.{entry}.{model} missing"
+        empty = [m for m, block in raw["train"][entry].items() if block in ({}, None)]
+        assert not empty, f"train.{entry}: drop the empty blocks {empty}"
         for model in raw["rbf_models"]:
             assert model in raw["cluster_rbf"][entry], f"cluster_rbf.{entry}.{model} missing"
 
@@ -227,15 +232,46 @@ def test_negative_mass_names_the_field_and_value() -> None:
 
 def test_typos_are_refused_in_every_block() -> None:
     msg = bad(lambda r: r["cluster_rbf"]["block"]["rbf"].update(n_centres=10))
-    assert "cluster_rbf.block.rbf.n_centres: Extra inputs are not permitted" in msg
+    assert "cluster_rbf.block.rbf.n_centres: unknown key (got 10); did you mean 'n_centers'?" in msg
     msg = bad(lambda r: r["train"]["block"]["knn"].update(kk=3))
-    assert msg == "params.yaml: train.block.knn.kk: Extra inputs are not permitted (got 3)"
+    assert msg == ("params.yaml: train.block.knn.kk: unknown key (got 3); did you mean 'k'? "
+                   "(`koop params train.block.knn` lists the keys)")
     msg = bad(lambda r: r["simulate"]["block"].update(masss=1.0))
-    assert "simulate.block.masss: Extra inputs are not permitted" in msg
+    assert "simulate.block.masss: unknown key (got 1.0); did you mean 'mass'?" in msg
     msg = bad(lambda r: r["evaluate"].update(horizon=[3]))
-    assert "evaluate.horizon: Extra inputs are not permitted" in msg
+    assert "evaluate.horizon: unknown key; did you mean 'horizons'?" in msg
     msg = bad(lambda r: r.update(sead=1))
-    assert "sead: Extra inputs are not permitted" in msg
+    assert msg == ("params.yaml: sead: unknown key (got 1); did you mean 'seed'? (`koop params` "
+                   "lists the keys)")
+
+
+def test_a_typo_names_the_closest_key_at_any_depth() -> None:
+    """Issue 32: `n_trian` got pydantic's wording and no suggestion."""
+    msg = bad(lambda r: r["simulate"]["block"].update(n_trian=10))
+    assert "simulate.block.n_trian: unknown key (got 10); did you mean 'n_train'?" in msg
+    msg = bad(lambda r: r["evaluate"].update(measured={"horizon": [5]}))
+    assert "evaluate.measured.horizon: unknown key; did you mean 'horizons'?" in msg
+    msg = bad(lambda r: r["simulate"]["block"].update(excitation={"u_max": [1.0], "p_zeor": 0}))
+    assert "simulate.block.excitation.p_zeor: unknown key (got 0); did you mean 'p_zero'?" in msg
+
+    def control_typo(r):
+        r["control"] = {"block": {"modles": ["rbf"]}}
+    assert "control.block.modles: unknown key; did you mean 'models'?" in bad(control_typo)
+    # nothing close: no guess, the listing command instead
+    msg = bad(lambda r: r["train"]["block"]["knn"].update(zzzzzz=1))
+    assert msg.endswith("train.block.knn.zzzzzz: unknown key (got 1); `koop params "
+                        "train.block.knn` lists the keys")
+
+
+def test_unknown_names_suggest_the_closest_valid_one() -> None:
+    assert "unknown model 'rbff'; choose from" in bad(lambda r: r["models"].append("rbff"))
+    assert "did you mean 'rbf'?" in bad(lambda r: r["models"].append("rbff"))
+    assert "did you mean 'block'?" in bad(lambda r: r.update(systems={"block": "blok"}))
+    assert "train.block.knnn: not a model" in bad(
+        lambda r: r["train"]["block"].update(knnn={}))
+    assert "did you mean 'knn'?" in bad(lambda r: r["train"]["block"].update(knnn={}))
+    assert "did you mean 'block'?" in bad(lambda r: r["simulate"].update(blok={}))
+    assert "did you mean 'rbf'?" in bad(lambda r: r.update(multistep=["rbff"]))
 
 
 def test_every_bad_field_gets_its_own_line() -> None:
@@ -277,9 +313,20 @@ def test_a_model_in_the_wrong_list_names_the_right_one() -> None:
     assert "'dmd' is listed twice" in bad(lambda r: r["models"].append("dmd"))
 
 
+def test_an_absent_model_block_takes_the_code_defaults() -> None:
+    """Issue 33: every model needed a `{}` block; absent now means its Config's defaults,
+    as an empty block or null does."""
+    raw = tiny_params_dict()
+    del raw["train"]["block"]["poly"], raw["train"]["block"]["freeze"]
+    raw["train"]["block"]["dmd"] = None
+    params = parse_params(raw)
+    for model in ("poly", "freeze", "dmd"):
+        config = params.model_config_for("block", model)
+        assert config == MODELS[model].estimator.Config(), model
+    assert params.resolved()["train"]["block"]["poly"]["degree"] == 3
+
+
 def test_missing_blocks_are_named() -> None:
-    msg = bad(lambda r: r["train"]["block"].pop("poly"))
-    assert msg.startswith("params.yaml: train.block.poly: missing (model 'poly' is in the study")
     msg = bad(lambda r: r["cluster_rbf"]["block"].pop("rbf_uniform"))
     assert "cluster_rbf.block.rbf_uniform: missing (model 'rbf_uniform' is in rbf_models)" in msg
     assert "simulate.block: missing" in bad(lambda r: r["simulate"].pop("block"))

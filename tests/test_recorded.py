@@ -441,6 +441,25 @@ def test_bad_sources_exit_2(here: Path) -> None:
     (here / "bad.npz").write_bytes(b"not a zip")
     one_error(simulate(write_params(here / "e.yaml", params_dict(entry_block("bad.npz")))),
               "bad.npz: not a readable NPZ file")
+    assert not (here / "data").exists()  # no empty entry folder left behind (issue 32)
+
+
+def test_the_importer_is_a_stage_and_the_system_folder_holds_readers_only() -> None:
+    """Issue 33: the import (io, params, artefacts) lives with the stages; nothing under
+    systems/recorded imports io, params, stages or typer."""
+    import ast
+
+    from koopcli.stages import record_import
+
+    assert callable(record_import.run)
+    folder = ROOT / "koopcli" / "systems" / "recorded"
+    for path in folder.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            for name in names:
+                assert not name.startswith(("koopcli.io", "koopcli.params", "koopcli.stages",
+                                            "typer")), (path.name, name)
 
 
 @pytest.mark.parametrize(("meta", "needle"), [

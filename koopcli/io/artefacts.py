@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from koopcli.errors import ArtefactError
+from koopcli.errors import ArtefactError, koop_command
 from koopcli.io.store import Artefact, open_group, open_writer, write_file_atomic, write_group
 from koopcli.models import FITTED, FittedModel
 from koopcli.models.base import ChunkedTrainingSet
@@ -262,7 +262,7 @@ def _content_fingerprint(art: Artefact) -> str:
 def read_trajectory_fingerprint(path: Path, entry: str) -> str:
     """The content fingerprint of the trajectory set at ``path`` from its attributes alone
     (no array is read: readers of the arrays check them against these digests)."""
-    art = open_group(path, "trajectories", f"`koop simulate --system {entry}`")
+    art = open_group(path, "trajectories", koop_command("simulate", "--system", entry))
     if art.attr("entry", str) != entry:
         raise art.corrupt(f"holds study entry {art.attr('entry')!r}, not {entry!r}")
     return _content_fingerprint(art)
@@ -278,7 +278,7 @@ def build_system(data: TrajectorySet) -> System:
     except ValidationError as exc:
         raise ArtefactError(
             f"{data.path}: its stored params no longer validate ({exc.error_count()} errors); "
-            f"rerun `koop simulate --system {entry}`"
+            f"rerun {koop_command('simulate', '--system', entry)}"
         ) from None
 
 
@@ -317,7 +317,7 @@ def read_trajectories(path: Path, entry: str, lazy: bool = False) -> TrajectoryS
     ``lazy``: ``x`` and the per-sample arrays stay on disk (:class:`LazySplit`, digests
     checked one chunk at a time), so memory is of one chunk, not of the data.
     """
-    made_by = f"`koop simulate --system {entry}`"
+    made_by = koop_command("simulate", "--system", entry)
     art = open_group(path, "trajectories", made_by)
     if art.attr("entry", str) != entry:
         raise art.corrupt(f"holds study entry {art.attr('entry')!r}, not {entry!r}")
@@ -401,7 +401,7 @@ def _members(art: Artefact) -> list[tuple[dict[str, Any], dict[str, Any]]]:
 
 
 def read_rbf(path: Path, entry: str, model: str) -> RbfSet:
-    art = open_group(path, "rbf", f"`koop cluster-rbf --system {entry} --model {model}`")
+    art = open_group(path, "rbf", koop_command("cluster-rbf", "--system", entry, "--model", model))
     art.attr("fingerprint", str)
     art.attr("inputs", dict)
     for key, want in (("entry", entry), ("model", model)):
@@ -432,7 +432,7 @@ class LoadedModel:
 
 
 def read_model(path: Path, entry: str, name: str) -> LoadedModel:
-    art = open_group(path, "model", f"`koop train --system {entry} --model {name}`")
+    art = open_group(path, "model", koop_command("train", "--system", entry, "--model", name))
     for key, want in (("entry", entry), ("model", name)):
         if art.attr(key, str) != want:
             raise art.corrupt(f"holds {key} {art.attr(key)!r}, not {want!r}")
@@ -472,7 +472,7 @@ class EvalSet:
 
 
 def read_eval(path: Path, entry: str) -> EvalSet:
-    art = open_group(path, "eval", f"`koop evaluate --system {entry}`")
+    art = open_group(path, "eval", koop_command("evaluate", "--system", entry))
     art.attr("inputs", dict)
     if art.attr("entry", str) != entry:
         raise art.corrupt(f"holds study entry {art.attr('entry')!r}, not {entry!r}")

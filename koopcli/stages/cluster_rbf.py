@@ -18,9 +18,17 @@ from koopcli.observables.rbf import Rbf
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import say
 from koopcli.seeding import rng_for
+from koopcli.stages.contract import takes_params
 from koopcli.stages.freshness import check_trajectories
 
+PARAMS_KEYS = ("seed", "cluster_rbf.{entry}.{model}")
+"""The params keys ``run`` reads (``koopcli.stages.contract``)."""
+UPSTREAM_KEYS = ("systems.{entry}", "simulate.{entry}")
+"""Read only to refuse trajectories simulated with other params (their artefact changes
+with them, and it is a DVC dependency of the stage)."""
 
+
+@takes_params(PARAMS_KEYS, UPSTREAM_KEYS)
 def run(
     params: Params, entry: str, model: str, trajectories: Path, out: Path
 ) -> dict[str, Any]:

@@ -35,9 +35,14 @@ from typing import Any, Literal
 import numpy as np
 
 from koopcli.api import Model, load_model
-from koopcli.errors import KoopError
+from koopcli.errors import KoopError, koop_command
 from koopcli.observables import Concat, Lift
 from koopcli.params import Params
+from koopcli.stages.contract import takes_params
+
+PARAMS_KEYS = ("seed", "train.{entry}.stride", "train.{entry}.{model}")
+"""The params keys :func:`check_current` reads (``koopcli.stages.contract``): those a
+model's freshness is checked with (``run`` itself reads the artefact only)."""
 
 Format = Literal["npz", "json"]
 FORMATS: tuple[str, ...] = ("npz", "json")
@@ -146,17 +151,18 @@ def export_path(data_dir: Path, entry: str, model: str, fmt: str) -> Path:
     return data_dir / entry / "export" / f"{model}.{fmt}"
 
 
-def check_current(params: Params, entry: str, name: str, model_path: Path,
+@takes_params(PARAMS_KEYS)
+def check_current(params: Params, entry: str, model: str, model_path: Path,
                   trajectories: Path) -> None:
     """Refuse a model that is stale against ``params`` or the trajectories on disk (the
     checks ``evaluate`` makes), so an export is of the model the study reports."""
     from koopcli.io.artefacts import read_model, read_trajectory_fingerprint
     from koopcli.stages.freshness import check_model
 
-    loaded = read_model(model_path, entry, name)
+    loaded = read_model(model_path, entry, model)
     data = SimpleNamespace(path=trajectories,
                            fingerprint=read_trajectory_fingerprint(trajectories, entry))
-    check_model(params, entry, name, loaded, data)
+    check_model(params, entry, model, loaded, data)
 
 
 def run(model_path: Path, out: Path, fmt: str, member: int = 0,
@@ -170,8 +176,9 @@ def run(model_path: Path, out: Path, fmt: str, member: int = 0,
     model = load_model(model_path, member, trajectories)
     meta, arrays = model_document(model)
     if not all(np.all(np.isfinite(a)) for a in arrays.values() if a.dtype.kind == "f"):
+        retrain = koop_command("train", "--system", model.entry, "--model", model.name)
         raise KoopError(f"{model_path}: member {member} holds non-finite values; retrain it "
-                        f"(`koop train --system {model.entry} --model {model.name}`)")
+                        f"({retrain})")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_file_atomic(out, to_json(meta, arrays) if fmt == "json" else to_npz(meta, arrays))
     return {"kind": meta["kind"], "n_lift": meta["n_lift"], "n_state": meta["n_state"],

@@ -4,14 +4,25 @@ An artefact is stale when it was made from other upstream data (its recorded inp
 fingerprints differ from the artefacts on disk) or with other params of its own (its
 recorded params, stride or seed differ from params.yaml). Either way the reader refuses it
 with the command that remakes it, instead of silently using it.
+
+A stage declares the keys of its upstream artefacts it reads here as ``UPSTREAM_KEYS``
+(``koopcli.stages.contract``); these checks read them through :func:`_checking`, and only
+these may: a stage that reads them itself must list them in its ``PARAMS_KEYS``.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from koopcli.errors import ArtefactError
+from koopcli.errors import ArtefactError, koop_command
 from koopcli.params import Params, dump, fingerprint
+
+
+def _checking(params: Any) -> Any:
+    """The view of ``params`` that also holds the keys a stage reads to check its upstream
+    artefacts (a stage's ``UPSTREAM_KEYS``); plain :class:`Params` as they are."""
+    upstream = getattr(params, "upstream", None)
+    return upstream() if callable(upstream) else params
 
 
 def simulation_fingerprint(params: Params, entry: str) -> str:
@@ -27,10 +38,10 @@ def simulation_fingerprint(params: Params, entry: str) -> str:
 
 def check_trajectories(params: Params, entry: str, data: Any) -> None:
     """``data`` (a ``TrajectorySet``) was simulated with the current ``simulate.<entry>``."""
-    if data.params_fingerprint != simulation_fingerprint(params, entry):
+    if data.params_fingerprint != simulation_fingerprint(_checking(params), entry):
         raise ArtefactError(
             f"{data.path}: stale, it was simulated with other simulate.{entry} params (or "
-            f"seed) than the params file holds; rerun `koop simulate --system {entry}`"
+            f"seed) than the params file holds; rerun {koop_command('simulate', '--system', entry)}"
         )
 
 
@@ -46,7 +57,8 @@ def check_rbf(params: Params, entry: str, model: str, rbf_set: Any, data_fingerp
               ) -> None:
     """RBF set ``rbf_set`` was fitted on the trajectories whose content fingerprint is
     ``data_fingerprint``, with the current ``cluster_rbf`` params."""
-    rerun = f"`koop cluster-rbf --system {entry} --model {model}`"
+    params = _checking(params)
+    rerun = koop_command("cluster-rbf", "--system", entry, "--model", model)
     _upstream(rbf_set.path, "trajectory set", rbf_set.attrs["inputs"].get("trajectories"),
               data_fingerprint, rerun)
     own = dump(params.rbf_set(entry, model))
@@ -59,7 +71,8 @@ def check_rbf(params: Params, entry: str, model: str, rbf_set: Any, data_fingerp
 
 def check_model(params: Params, entry: str, model: str, loaded: Any, data: Any) -> None:
     """Model ``loaded`` was trained on ``data`` with the current ``train`` params."""
-    rerun = f"`koop train --system {entry} --model {model}`"
+    params = _checking(params)
+    rerun = koop_command("train", "--system", entry, "--model", model)
     _upstream(loaded.path, "trajectory set", loaded.attrs["inputs"].get("trajectories"),
               data.fingerprint, rerun)
     own = dump(params.model_config_for(entry, model))

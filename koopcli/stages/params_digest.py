@@ -8,15 +8,19 @@ its own file instead. A change of params reruns ``params`` (a second), and then 
 stages whose file changed: ``-S train.peg.dkn.max_epochs=10`` reruns ``train@peg-dkn`` and
 what reads its artefact, nothing else.
 
-``STAGE_KEYS`` is the one table of which keys a stage reads (dotted paths of params.yaml,
-``{entry}``, ``{model}`` and ``{base}`` filled per stage instance). Values are those of the
-file with its YAML merge keys resolved, as DVC reads them, so a variant (``peg_u: <<: *peg``)
-reruns when its base changes. A key the file leaves out (its code default applies) is
-absent from the slice; adding it later changes the slice.
+Which keys a stage reads is its module's own declaration, ``PARAMS_KEYS`` beside its ``run``
+(``koopcli.stages.contract``; read here from the modules' source, so this stage imports no
+stage), the same keys the stage is handed and may read: :data:`STAGE_KEYS` is derived from
+them. ``{entry}``, ``{model}`` and ``{base}`` are filled per stage instance. Values are
+those of the file with its YAML merge keys resolved, as DVC reads them, so a variant
+(``peg_u: <<: *peg``) reruns when its base changes. A key the file leaves out (its code
+default applies) is absent from the slice, except a model block: an absent
+``train.<entry>.<model>`` is its defaults, as ``{}`` is, and slices as ``{}``.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Mapping
 from pathlib import Path
@@ -24,22 +28,16 @@ from typing import Any
 
 from koopcli.models import MODELS
 from koopcli.params import TopLevel
+from koopcli.stages.contract import DVC_KINDS, STAGE_MODULES, declaration
 
-STAGE_KEYS: dict[str, tuple[str, ...]] = {
-    "simulate": ("seed", "systems.{entry}", "simulate.{entry}"),
-    "cluster-rbf": ("seed", "cluster_rbf.{entry}.{model}"),
-    # train, train-rbf, train-ms and train-bl: a refit (<base>_ms, <base>_bl) also reads
-    # its base's block, from which its base's artefact was made
-    "train": ("seed", "train.{entry}.stride", "train.{entry}.{base}", "train.{entry}.{model}"),
-    "evaluate": ("seed", "models", "rbf_models", "multistep", "bilinear", "evaluate",
-                 "train.{entry}"),
-    "control": ("seed", "systems.{entry}", "models", "rbf_models", "multistep", "bilinear",
-                "simulate.{entry}", "train.{entry}", "control.{entry}"),
-    # train: each entry's stride (staleness of its evaluation)
-    "report": ("seed", "report", "systems", "models", "rbf_models", "multistep", "bilinear",
-               "evaluate", "train", "control"),
-}
-"""Stage kind -> the dotted params keys its stages read."""
+PARAMS_KEYS = ("*",)
+"""This stage reads (validates) the whole params file: dvc.yaml tracks ``params.yaml:``."""
+
+STAGE_KEYS: dict[str, tuple[str, ...]] = {kind: declaration(kind).keys for kind in DVC_KINDS}
+"""Stage kind -> the dotted params keys its stages read (each module's ``PARAMS_KEYS``)."""
+
+DECLARING: tuple[str, ...] = tuple(STAGE_MODULES[kind] for kind in DVC_KINDS)
+"""The modules whose declarations this stage reads (their source is part of its code)."""
 
 
 def slice_name(kind: str, entry: str | None = None, model: str | None = None) -> str:
@@ -100,8 +98,24 @@ def slice_text(name: str, values: Mapping[str, Any]) -> str:
     return json.dumps(body, indent=1, sort_keys=True, default=str) + "\n"
 
 
+def normalised(raw: Mapping[str, Any], top: TopLevel) -> dict[str, Any]:
+    """``raw`` with each absent (or null) model block of an entry as ``{}``: the three mean
+    the same, the code defaults, and must slice alike."""
+    out = copy.deepcopy(dict(raw))
+    train = out.get("train")
+    if isinstance(train, dict):
+        for entry in top.systems:
+            section = train.get(entry)
+            if isinstance(section, dict):
+                for model in top.entry_models(entry):
+                    if section.get(model) is None:
+                        section[model] = {}
+    return out
+
+
 def slices(raw: Mapping[str, Any], top: TopLevel) -> dict[str, str]:
     """Each stage instance's file name (``train-peg-rbf.json``) -> its text."""
+    raw = normalised(raw, top)
     return {f"{name}.json": slice_text(name, slice_of(raw, kind, fields))
             for name, (kind, fields) in stage_instances(top).items()}
 

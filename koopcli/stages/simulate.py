@@ -33,8 +33,13 @@ from koopcli.simulation import (
     probe,
     run_chunk,
 )
+from koopcli.stages.contract import takes_params
 from koopcli.stages.freshness import simulation_fingerprint
 from koopcli.systems import RECORDED, get_system
+
+PARAMS_KEYS = ("seed", "systems.{entry}", "simulate.{entry}")
+"""The params keys ``run`` reads (``koopcli.stages.contract``): an entry's physics and
+sampling, under the root seed."""
 
 
 class InProcess:
@@ -83,6 +88,7 @@ def check_disk(out: Path, nbytes: int) -> None:
         )
 
 
+@takes_params(PARAMS_KEYS)
 def run(
     params: Params,
     entry: str,
@@ -103,7 +109,7 @@ def run(
     config = params.simulation(entry)
     module = params.module(entry)
     if module in RECORDED:  # recorded trajectories are imported, not simulated
-        from koopcli.systems.recorded.importer import run as import_recorded
+        from koopcli.stages.record_import import run as import_recorded
 
         return import_recorded(params, entry, out, timing)
     sim = get_system(module)(config)

@@ -30,7 +30,15 @@ from koopcli.models import FitContext, TrainingSet, get_model
 from koopcli.params import Params, dump, fingerprint
 from koopcli.progress import progress_bar, say
 from koopcli.seeding import int_seed_for
+from koopcli.stages.contract import takes_params
 from koopcli.stages.freshness import check_model, check_rbf, check_trajectories
+
+PARAMS_KEYS = ("seed", "train.{entry}.stride", "train.{entry}.{base}", "train.{entry}.{model}")
+"""The params keys ``run`` reads (``koopcli.stages.contract``): a refinement
+(``<base>_ms``, ``<base>_bl``) also reads its base's block, from which the base's artefact
+it starts from was made."""
+UPSTREAM_KEYS = ("systems.{entry}", "simulate.{entry}", "cluster_rbf.{entry}.{model}")
+"""Read only to refuse stale trajectories and RBF sets (DVC dependencies of the stage)."""
 
 RUN_FACTS = ("resumed_from_epoch", "device")
 """Fit facts that differ between runs of the same inputs: timing file, not artefact."""
@@ -64,6 +72,7 @@ def history_csv(histories: list[dict[str, list[float]]]) -> str:
     return buf.getvalue()
 
 
+@takes_params(PARAMS_KEYS, UPSTREAM_KEYS)
 def run(
     params: Params,
     entry: str,
@@ -142,6 +151,7 @@ def run(
                 params_path=f"train.{entry}.{model}",
                 dt=float(data.attrs["dt"]) * stride,
                 base=base_members[r] if spec.refines is not None else None,
+                pose=tuple(p.index for p in sim.reported_pose()),
             )
             try:
                 result = estimator.fit(train, context)

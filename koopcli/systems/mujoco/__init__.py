@@ -58,9 +58,11 @@ class MujocoConfig(SimulationConfig):
                                         description="initial box of state_qvel, low end")
     qvel_high: tuple[float, ...] = Field((0.0, 0.0, 0.0),
                                          description="initial box of state_qvel, high end")
-    actuators: tuple[str, ...] = Field(
+    actuators: tuple[int | str, ...] = Field(
         ("fx",), description="actuators driven by the excitation, in the order of u (their "
-        "ctrl units); ignored without an excitation")
+        "ctrl units), each by its name, by the name of the joint it drives (for scenes whose "
+        "actuators have no names), or by its index in the scene; ignored without an "
+        "excitation")
     timestep: float | None = Field(
         None, gt=0, description="MuJoCo step, s; null: the scene's option timestep")
     duration: float = Field(0.3, gt=0, description="length of each drop, s")
@@ -70,8 +72,8 @@ class MujocoConfig(SimulationConfig):
 
     @property
     def input_names(self) -> tuple[str, ...]:
-        """The inputs are the actuators the params name."""
-        return self.actuators
+        """The inputs are the actuators the params name (``actuator<i>`` for an index)."""
+        return tuple(a if isinstance(a, str) else f"actuator{a}" for a in self.actuators)
 
     @model_validator(mode="after")
     def _shapes(self) -> MujocoConfig:
@@ -116,7 +118,7 @@ class MujocoScene(System):
         # the names are the params' (the class ones are the shipped scene's)
         self.state_names = tuple(config.state_names)  # type: ignore[misc]
         self.state_units = tuple(config.state_units)  # type: ignore[misc]
-        self.input_names = tuple(config.actuators)  # type: ignore[misc]
+        self.input_names = config.input_names  # type: ignore[misc]
         self.input_units = ("ctrl",) * len(config.actuators)  # type: ignore[misc]
         super().__init__(config)
         self._model: Any = None
@@ -147,14 +149,12 @@ class MujocoScene(System):
             if bad:
                 raise SimulationError(f"{path}: state_{what} {bad} out of range; the scene "
                                       f"has {n} {what} components")
-        names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i)
-                 for i in range(model.nu)]
-        if cfg.excitation is not None:
-            missing = [a for a in cfg.actuators if a not in names]
-            if missing:
-                raise SimulationError(f"{path}: no actuator {missing[0]!r} (actuators: "
-                                      f"{names}); fix simulate.<entry>.actuators")
-        self._actuators = [names.index(a) for a in cfg.actuators if a in names]
+        try:
+            self._actuators = actuator_indices(model, cfg.actuators, path)
+        except SimulationError:
+            if cfg.excitation is not None:  # without inputs the actuators are not driven
+                raise
+            self._actuators = []
         if cfg.timestep is not None:
             model.opt.timestep = cfg.timestep
         ratio = cfg.dt / model.opt.timestep
@@ -243,4 +243,51 @@ class MujocoScene(System):
         return SimulationResult(t=t, x=x, per_sample={"contact": contact})
 
 
-__all__ = ["SCENE", "MujocoConfig", "MujocoScene"]
+def actuators_of(model: Any) -> list[tuple[str | None, str | None]]:
+    """``(actuator name, name of the joint it drives)`` of each actuator of a compiled
+    ``mujoco.MjModel``, in index order (``None`` where a name is not set or the actuator
+    drives no joint: a tendon, a site, a body)."""
+    import mujoco
+
+    out = []
+    for i in range(model.nu):
+        joint = None
+        if int(model.actuator_trntype[i]) in (int(mujoco.mjtTrn.mjTRN_JOINT),
+                                              int(mujoco.mjtTrn.mjTRN_JOINTINPARENT)):
+            joint = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT,
+                                      int(model.actuator_trnid[i, 0]))
+        out.append((mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i), joint))
+    return out
+
+
+def actuator_indices(model: Any, wanted: tuple[int | str, ...], path: Path) -> list[int]:
+    """The ``ctrl`` index of each of ``wanted`` (an index, an actuator's name, or the name
+    of the one joint an actuator drives); ``SimulationError`` listing the scene's actuators
+    for one that is not there or is ambiguous."""
+    found = actuators_of(model)
+    listing = ", ".join(f"{i}: {name or '(no name)'}" + (f" on joint {joint}" if joint else "")
+                        for i, (name, joint) in enumerate(found)) or "none"
+    indices = []
+    for want in wanted:
+        if isinstance(want, int):
+            if not 0 <= want < len(found):
+                raise SimulationError(f"{path}: no actuator of index {want} (actuators: "
+                                      f"{listing}); fix simulate.<entry>.actuators")
+            indices.append(want)
+            continue
+        by_name = [i for i, (name, _) in enumerate(found) if name == want]
+        by_joint = [i for i, (_, joint) in enumerate(found) if joint == want]
+        match = by_name or by_joint
+        if len(match) != 1:
+            why = "several actuators drive joint" if len(by_joint) > 1 else "no actuator"
+            raise SimulationError(f"{path}: {why} {want!r} (actuators: {listing}); name it by "
+                                  "index, actuator name or the joint it drives in "
+                                  "simulate.<entry>.actuators")
+        indices.append(match[0])
+    if len(set(indices)) != len(indices):
+        raise SimulationError(f"{path}: simulate.<entry>.actuators {list(wanted)} names one "
+                              f"actuator twice (actuators: {listing})")
+    return indices
+
+
+__all__ = ["SCENE", "MujocoConfig", "MujocoScene", "actuator_indices", "actuators_of"]

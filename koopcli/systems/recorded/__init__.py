@@ -3,8 +3,9 @@
 ``systems: {<entry>: recorded}`` and ``simulate.<entry>`` (:class:`RecordedConfig`) name a
 source (a CSV folder, an NPZ, zarr or HDF5 file), its state and input columns and units,
 the pose and the train/validation split. ``koop simulate --system <entry>`` is then the
-import step (``koopcli.systems.recorded.importer``): it writes the same trajectory set a simulated
-entry has, so every later stage runs unchanged. Each trajectory is one task window from its
+import step (the stage ``koopcli.stages.record_import``): it writes the same trajectory set a
+simulated entry has, so every later stage runs unchanged. This package holds the pure readers
+only (no artefact I/O, no params). Each trajectory is one task window from its
 first to its last sample.
 """
 

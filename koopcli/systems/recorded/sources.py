@@ -147,11 +147,14 @@ def _strings(value: Any) -> list[str] | None:
 class ArrayFile(Source):
     """``t``, ``x`` and ``u`` arrays in an NPZ, zarr or HDF5 file."""
 
-    def __init__(self, config: RecordedConfig, fmt: str) -> None:
+    def __init__(self, config: RecordedConfig, fmt: str, zip_store: Any = None) -> None:
         super().__init__(config)
         if not self.path.exists():
             raise RecordedDataError(f"{self.path}: not found; give simulate.<entry>.path")
         self.fmt = fmt
+        # the read-only store class of a zipped zarr store (the importer passes koop's own,
+        # which also reads the artefacts koop packs); default zarr's
+        self.zip_store = zip_store
         self.arrays, self.attrs = self._open()
         cfg = self.config
         for key in (cfg.time, "x", *(("u",) if cfg.inputs else ())):
@@ -210,9 +213,8 @@ class ArrayFile(Source):
 
             try:
                 if self.path.is_file():  # a zarr store zipped, as koop packs its artefacts
-                    from koopcli.io.store import PackedStore
-
-                    store: Any = PackedStore(self.path, mode="r")
+                    opener = self.zip_store or zarr.storage.ZipStore
+                    store: Any = opener(self.path, mode="r")
                 else:
                     store = str(self.path)
                 group = zarr.open_group(store=store, mode="r")
@@ -252,8 +254,9 @@ class ArrayFile(Source):
                           t_shared if t is None else t[k], x[k], None if u is None else u[k])
 
 
-def open_source(config: RecordedConfig) -> Source:
-    """The source ``config.path`` names, by ``format``."""
+def open_source(config: RecordedConfig, zip_store: Any = None) -> Source:
+    """The source ``config.path`` names, by ``format``; ``zip_store``: the read-only store
+    class a zipped zarr source is opened with (default ``zarr.storage.ZipStore``)."""
     path = Path(str(config.path))
     if not path.exists():
         raise RecordedDataError(f"{path}: not found; give simulate.<entry>.path (a CSV folder "
@@ -262,7 +265,7 @@ def open_source(config: RecordedConfig) -> Source:
     if fmt == "csv":
         return CsvFolder(config)
     if fmt in ("npz", "zarr", "hdf5"):
-        return ArrayFile(config, fmt)
+        return ArrayFile(config, fmt, zip_store)
     raise RecordedDataError(f"{path}: cannot tell its format from the suffix; set "
                             "simulate.<entry>.format to csv, npz, zarr or hdf5")
 

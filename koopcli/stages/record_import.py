@@ -1,8 +1,9 @@
 """``koop simulate`` for a recorded entry: import its trajectories into the study's artefact.
 
-(A stage, kept in the system's folder on purpose: that folder is what the DVC ``simulate``
-stage of an entry depends on, so a change to the import reruns the recorded entries. It is
-imported only by ``koopcli.stages.simulate``, never by the package itself.)
+The stage ``simulate`` hands a recorded entry here (``koopcli.stages.simulate``); the pure
+readers it uses (the sources, the config, the cleaning of one trajectory) live with the
+system in ``koopcli.systems.recorded``. The code digest of an entry's ``simulate`` stage
+follows the imports, so a change here reruns the recorded entries.
 
 The trajectory set is the one a simulated entry writes (``t`` on a uniform grid from 0,
 ``x``, ``u`` when the params name inputs, the task windows: each whole trajectory), so
@@ -25,15 +26,20 @@ from typing import Any
 import numpy as np
 
 from koopcli.io.artefacts import trajectory_attrs, write_timing
-from koopcli.io.store import open_writer
+from koopcli.io.store import PackedStore, open_writer
 from koopcli.params import Params, dump
 from koopcli.progress import progress_bar
 from koopcli.simulation import chunk_rows
+from koopcli.stages.contract import takes_params
 from koopcli.stages.freshness import simulation_fingerprint
 from koopcli.systems.base import SimulationResult
 from koopcli.systems.recorded import Recorded, RecordedDataError, open_source, source_digest
 from koopcli.systems.recorded.config import RecordedConfig
 from koopcli.systems.recorded.sources import clean
+
+PARAMS_KEYS = ("seed", "systems.{entry}", "simulate.{entry}")
+"""The params keys ``run`` reads (``koopcli.stages.contract``): those of the ``simulate``
+stage that hands a recorded entry here."""
 
 SPLITS = ("train", "val")
 
@@ -91,13 +97,14 @@ class _Split:
         return out
 
 
+@takes_params(PARAMS_KEYS)
 def run(params: Params, entry: str, out: Path, timing: Path | None = None) -> dict[str, Any]:
     """Import the recorded trajectories of study entry ``entry`` into ``out``."""
     config: RecordedConfig = params.simulation(entry)
     sim = Recorded(config)
     started = time.perf_counter()
     try:
-        source = open_source(config)
+        source = open_source(config, PackedStore)
         digest = check_pin(config, entry)
         n_traj = source.n_traj
         sizes = {s: sum(split_of(i, config.val_every) == s for i in range(n_traj))
