@@ -11,7 +11,8 @@ systems:                     # study entry -> system module (koopcli/systems)
   peg_u: peg                 # the peg under a recorded random force at its centre of mass
 models: [freeze, cv, dmd, knn, knn_state, poly, dkn]          # models that lift without an RBF set
 rbf_models: [rbf, rbf_large, rbf_uniform, combined]   # each lifts with its own RBF set
-multistep: [rbf, poly]       # each adds <model>_ms: its one-step fit refined on rollouts
+multistep: [rbf, rbf_large, poly, dkn, combined]   # each adds <model>_ms: its fit refitted in
+                             # modal form on multi-step rollouts, same lift
 bilinear:                    # inputs through the lift: <base>_bl, z+ = K z + B u + sum u_i N_i z
   entries: [block_u, peg_u]  # the entries with recorded inputs
   bases: [dmd, rbf, poly, dkn, combined]   # each keeps its base's lift (deep: the learned one)
@@ -108,20 +109,19 @@ cluster_rbf:
     rbf_large: {n_centers: 500, eps: 0.5, placement: contact, kmeans_n_init: 1}
     rbf_uniform: {n_centers: 250, eps: 0.5, placement: uniform}
     combined: {n_centers: 50, eps: nearest, placement: contact}
-train:                       # only what the study sets; `koop params train.<entry>.<model>`
-  block:                     # shows every key with its default (sweep one: -S '+key=value')
+train:                       # only what the study sets: a model without a block takes its
+  # code defaults, which `koop params train.<entry>.<model>` prints with what each key means
+  # (sweep one: -S '+train.<entry>.<model>.<key>=value'). The defaults: knn and knn_state
+  # average the k = 5 nearest training drops / samples (knn ignores u: the yardstick of what
+  # knowing the input is worth); cv advances positions at the held velocity; freeze holds the
+  # state (no B); dmd, rbf and poly fit with ridge 1e-10 (relative), spectral radius bounded
+  # by 1, poly of degree 3; <base>_ms refits its base's K (and B) in modal form on
+  # multi-step rollouts from rest and from measured states (same lift);
+  # <base>_bl refits auto: [K B N] jointly, or N on the base's residual, each with its input
+  # term scaled 1..0, the best on training rollouts kept.
+  block:
     stride: 1                # model step = stride * simulate.block.dt
-    freeze: {}
-    cv: {}                   # constant velocity: positions advance at the held velocity
-    knn_state: {}            # k = 5 nearest training samples, followed and shifted
-    rbf_ms: {}               # rbf's K (and B) refined on multi-step rollouts
-    poly_ms: {}
-    dmd: {}                  # ridge 1e-10 (relative), spectral radius bounded by 1
-    knn: {}                  # k = 5 nearest training drops
     poly: {degree: 5}
-    rbf: {}
-    rbf_large: {}
-    rbf_uniform: {}
     dkn:                     # the paper's 1000-observable block DKN
       n_observables: 1000
       windows_per_epoch: 2048
@@ -132,22 +132,7 @@ train:                       # only what the study sets; `koop params train.<ent
       max_epochs: 40
   block_u:                   # with inputs: EDMD fits [K B] (EDMDc), the deep models learn B
     stride: 1                # inputs are held one output interval: stride 1
-    freeze: {}               # no B: the state held whatever the force
-    cv: {}                   # constant velocity: positions advance at the held velocity
-    knn_state: {}            # k = 5 nearest training samples, followed and shifted
-    dmd_bl: {}               # refit auto: [K B N] jointly, or N on the base's residual,
-    rbf_bl: {}               # each with its input term scaled 1..0, the best on training
-    poly_bl: {}              # rollouts kept
-    dkn_bl: {}
-    combined_bl: {}
-    rbf_ms: {}               # rbf's K (and B) refined on multi-step rollouts
-    poly_ms: {}
-    dmd: {}
-    knn: {}                  # ignores u: the yardstick of what knowing the input is worth
     poly: {degree: 5}
-    rbf: {}
-    rbf_large: {}
-    rbf_uniform: {}
     dkn:                     # 200 learned (not block's 1000): the 30-minute budget
       windows_per_epoch: 2048
       max_epochs: 40
@@ -156,17 +141,6 @@ train:                       # only what the study sets; `koop params train.<ent
       max_epochs: 40
   peg:
     stride: 5                # model step 0.5 ms
-    freeze: {}
-    cv: {}                   # constant velocity: positions advance at the held velocity
-    knn_state: {}            # k = 5 nearest training samples, followed and shifted
-    rbf_ms: {}
-    poly_ms: {}
-    dmd: {}
-    knn: {}
-    poly: {}                 # degree 3
-    rbf: {}
-    rbf_large: {}
-    rbf_uniform: {}
     dkn:                     # k = 20 steps per window (Table I: 10 ms at 0.5 ms steps)
       n_observables: 250     # same lifted size as rbf (250) and combined (200 + 50)
       windows_per_epoch: 4096
@@ -177,22 +151,6 @@ train:                       # only what the study sets; `koop params train.<ent
       max_epochs: 40
   peg_u:                     # with inputs: EDMDc, and the deep models learn B
     stride: 5
-    freeze: {}
-    cv: {}                   # constant velocity: positions advance at the held velocity
-    knn_state: {}            # k = 5 nearest training samples, followed and shifted
-    dmd_bl: {}               # refit auto: [K B N] jointly, or N on the base's residual,
-    rbf_bl: {}               # each with its input term scaled 1..0, the best on training
-    poly_bl: {}              # rollouts kept
-    dkn_bl: {}
-    combined_bl: {}
-    rbf_ms: {}
-    poly_ms: {}
-    dmd: {}
-    knn: {}
-    poly: {}
-    rbf: {}
-    rbf_large: {}
-    rbf_uniform: {}
     dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 40}   # one seed: budget
     combined: {windows_per_epoch: 4096, max_epochs: 40}
 control:                     # Koopman MPC through contact, closed loop on the true block

@@ -5,7 +5,7 @@ seed: 0
 systems: {block_u: block, peg: peg}   # block_u: the block's code paths plus inputs and control
 models: [freeze, cv, dmd, knn, knn_state, poly, dkn]
 rbf_models: [rbf, combined]
-multistep: [rbf, poly]
+multistep: [rbf, poly, dkn]   # dkn_ms: the modal fit of a deep lift, end to end
 bilinear: {entries: [block_u], bases: [dmd, rbf, combined]}
 simulate:
   block_u: {n_train: 12, n_val: 4, duration: 1.0, dt: 0.01, excitation: {u_max: [9.81]}}
@@ -21,15 +21,10 @@ cluster_rbf:
 train:
   block_u:
     stride: 1
-    freeze: {}
-    cv: {}
     knn_state: {k: 2}
     rbf_ms: {max_iters: 2, n_drops: 8}
     poly_ms: {max_iters: 2, n_drops: 8}
-    dmd_bl: {}
-    rbf_bl: {}
-    combined_bl: {}
-    dmd: {}
+    dkn_ms: {max_iters: 2, n_drops: 8}
     knn: {k: 2}
     poly: {degree: 3}
     rbf: {ridge: 1.0e-10}
@@ -39,12 +34,10 @@ train:
                batch_size: 32, device: cpu}
   peg:
     stride: 5
-    freeze: {}
-    cv: {}
     knn_state: {k: 2}
     rbf_ms: {max_iters: 2, n_drops: 8}
     poly_ms: {max_iters: 2, n_drops: 8}
-    dmd: {}
+    dkn_ms: {max_iters: 2, n_drops: 8}
     knn: {k: 2}
     poly: {degree: 2}
     rbf: {ridge: 1.0e-10}

@@ -31,7 +31,6 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import to_jsonable_python
 
-from koopcli.control.config import CONTROL_TASKS, AnyControlConfig
 from koopcli.errors import ParamsError, closest, did_you_mean
 from koopcli.models import MODELS, bilinear_name, multistep_name
 from koopcli.observables.rbf import RbfConfig
@@ -120,10 +119,10 @@ class TopLevel(_Strict):
     evaluate: EvaluateConfig = Field(default_factory=EvaluateConfig,
                                      description="multi-step prediction error on validation")
     report: ReportConfig = Field(default_factory=ReportConfig, description="the study report")
-    control: dict[str, AnyControlConfig] = Field(
+    control: dict[str, dict[str, Any]] = Field(
         default_factory=dict,
         description="closed-loop control stage per entry whose system takes an input "
-        "(its ``task`` picks the block's tracking or the peg's insertion)",
+        "(its ``task`` picks one of the control tasks its system provides)",
     )
 
     def study_models(self) -> tuple[str, ...]:
@@ -155,6 +154,8 @@ class Params:
     rbf_sets: dict[str, dict[str, RbfConfig]]
     train: dict[str, dict[str, Any]]
     strides: dict[str, int]
+    controls: dict[str, Any] = field(default_factory=dict)
+    """``control.<entry>`` validated by its task's ``Config`` (where parsed)."""
     raw: Any = field(default=None, compare=False, repr=False)
     """The params file as YAML loaded it (what the DVC slices are taken from)."""
 
@@ -212,7 +213,7 @@ class Params:
         if _entry(self, entry) not in self.top.control:
             raise ParamsError(f"control.{entry}: missing; add `control: {{{entry}: {{}}}}` "
                               "to the params file to take the defaults")
-        return self.top.control[entry]
+        return self.controls[entry]
 
     def dump(self) -> dict[str, Any]:
         return self.top.model_dump(mode="json")
@@ -235,7 +236,7 @@ class Params:
                       for e, models in self.train.items()},
             "evaluate": settings(self.top.evaluate),
             "report": settings(self.top.report),
-            "control": {e: settings(c) for e, c in self.top.control.items()},
+            "control": {e: settings(c) for e, c in self.controls.items()},
         }
 
     def descriptions(self) -> Doc:
@@ -481,8 +482,6 @@ def _lines(source: str, prefix: str, error: ValidationError,
         loc = [prefix, *(str(part) for part in raw_loc)] if prefix else [
             str(part) for part in raw_loc
         ]
-        if loc[:1] == ["control"] and len(loc) > 3 and loc[2] in CONTROL_TASKS.values():
-            del loc[2]  # the tag pydantic's tagged union adds: control.<entry>.<task>.key
         where = ".".join(p for p in loc if p) or "(top level)"
         message = item["msg"].removeprefix("Value error, ")
         got = _describe_input(item.get("input"))
@@ -666,18 +665,30 @@ def parse_params(raw: Any, source: str = "params.yaml", keys: Collection[str] | 
             errors.append(f"{source}: train.{entry}.{key}: not a model of the study for this "
                           f"entry ({', '.join(top.entry_models(entry))}) nor 'stride'"
                           f"{did_you_mean(key, (*top.entry_models(entry), 'stride'))}")
-    for entry in top.control:
+    controls: dict[str, Any] = {}
+    for entry, block in top.control.items():
         module = top.systems.get(entry)
         if module is None:
             errors.append(f"{source}: control.{entry}: {entry!r} is not in systems"
                           f"{did_you_mean(entry, top.systems)}")
-        elif CONTROL_TASKS.get(module) != top.control[entry].task:
-            errors.append(f"{source}: control.{entry}: task {top.control[entry].task!r} does "
-                          f"not run on system {module!r}; set control.{entry}.task to "
-                          f"{CONTROL_TASKS.get(module)!r}" if module in CONTROL_TASKS else
-                          f"{source}: control.{entry}: system {module!r} has no control task "
-                          f"(tasks: {', '.join(sorted(CONTROL_TASKS.values()))})")
-        elif getattr(simulate.get(entry), "excitation", None) is None and entry in simulate:
+            continue
+        if not _reaches(keys, f"control.{entry}"):
+            continue
+        from koopcli.control.config import task_name  # only the entry's task is imported
+        from koopcli.systems import TASKS
+
+        try:
+            task = task_name(block, module)
+        except ValueError as exc:
+            errors.append(f"{source}: control.{entry}: {exc}")
+            continue
+        config_cls = TASKS[task].Config
+        try:
+            controls[entry] = config_cls.model_validate({**block, "task": task})
+        except ValidationError as exc:
+            errors += _lines(source, f"control.{entry}", exc, config_cls)
+            continue
+        if getattr(simulate.get(entry), "excitation", None) is None and entry in simulate:
             errors.append(f"{source}: control.{entry}: simulate.{entry} records no inputs; "
                           f"add simulate.{entry}.excitation so its models learn a B")
     for section_name in ("simulate", "train", "cluster_rbf"):
@@ -687,7 +698,7 @@ def parse_params(raw: Any, source: str = "params.yaml", keys: Collection[str] | 
                               f"{did_you_mean(entry, top.systems)}")
     if errors:
         raise ParamsError("\n".join(errors))
-    return Params(top, simulate, rbf_sets, train, strides, raw)
+    return Params(top, simulate, rbf_sets, train, strides, controls, raw)
 
 
 def load_params(path: str | Path = "params.yaml", keys: Collection[str] | None = None
@@ -845,7 +856,7 @@ def describe(params: Params) -> Doc:
     root.children["evaluate"] = _model_doc(top.evaluate)
     root.children["report"] = _model_doc(top.report)
     control = root.children["control"] = Doc(_field_doc("control"))
-    for entry, config in top.control.items():
+    for entry, config in params.controls.items():
         control.children[entry] = _model_doc(config, *names.get(entry, ((), ())))
         control.children[entry].description = f"task {config.task}: " + (
             control.children[entry].description)

@@ -322,3 +322,25 @@ def test_an_unregistered_task_and_a_model_nobody_plans_are_refused(registered: N
 
     with pytest.raises(ValueError, match="no MPC plans with a 'odd' model"):
         lineup(_toy_task(), {"exact": _exact_model(), "odd": Odd()})
+
+
+def test_task_systems_name_each_tasks_own_system() -> None:
+    from koopcli.systems import TASK_SYSTEMS, TASKS
+
+    assert set(TASK_SYSTEMS) == set(TASKS)
+    for name, system in TASK_SYSTEMS.items():
+        assert TASKS[name].system == system, name
+
+
+def test_validating_one_stage_imports_no_control_task() -> None:
+    """A stage that reads no control block loads no task (and no system) it does not run."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from koopcli.stages import contract; "
+            "contract.load('train', __import__('pathlib').Path('params.yaml'), 'block', 'rbf'); "
+            "print(sorted(m for m in sys.modules if m.startswith('koopcli.systems.peg') "
+            "or m.endswith('insertion') or m.endswith('tracking')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=__import__("pathlib").Path(__file__).parents[1])
+    assert out.stdout.strip() == "[]", out.stdout

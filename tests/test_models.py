@@ -118,7 +118,7 @@ def test_every_model_fits_predicts_and_round_trips(
 def test_every_model_config_is_strict_and_device_only_where_deep(name: str) -> None:
     spec = MODELS[name]
     fields = spec.estimator.Config.model_fields
-    assert ("device" in fields) == spec.deep
+    assert ("device" in fields) == spec.uses_torch
     with pytest.raises(ValueError, match="Extra inputs"):
         spec.estimator.Config.model_validate({"no_such_setting": 1})
     spec.estimator.Config()  # the defaults validate

@@ -49,11 +49,13 @@ def edited(old: str, new: str, text: str = SHIPPED_TEXT) -> str:
 def test_a_model_setting_reruns_its_fit_its_evaluation_and_the_report() -> None:
     new = edited("      max_epochs: 40         # a cap: early stopping on the refitted model",
                  "      max_epochs: 12         # a cap: early stopping on the refitted model")
-    assert changed_by(SHIPPED_TEXT, new) == {"train-peg-dkn", "evaluate-peg", "report"}
+    assert changed_by(SHIPPED_TEXT, new) == {"train-peg-dkn", "train-peg-dkn_ms", "evaluate-peg",
+                                             "report"}
 
 
 def test_a_base_block_reruns_its_refinements_too() -> None:
-    new = edited("    poly: {}                 # degree 3", "    poly: {degree: 2}")
+    new = edited("    stride: 5                # model step 0.5 ms\n",
+                 "    stride: 5                # model step 0.5 ms\n    poly: {degree: 2}\n")
     assert changed_by(SHIPPED_TEXT, new) == {
         "train-peg-poly", "train-peg-poly_ms", "evaluate-peg", "report"}
 
@@ -81,8 +83,8 @@ def test_the_seed_reruns_everything_and_a_comment_nothing() -> None:
 
 def test_a_key_added_by_a_sweep_reaches_its_stage() -> None:
     """``-S '+train.peg.knn.k=3'`` writes a key the file left to its code default."""
-    new = edited("    knn: {}\n    poly: {}                 # degree 3",
-                 "    knn: {k: 3}\n    poly: {}                 # degree 3")
+    new = edited("    stride: 5                # model step 0.5 ms\n",
+                 "    stride: 5                # model step 0.5 ms\n    knn: {k: 3}\n")
     assert changed_by(SHIPPED_TEXT, new) == {"train-peg-knn", "evaluate-peg", "report"}
 
 
@@ -97,9 +99,11 @@ def test_a_section_left_to_its_defaults_is_absent_from_the_slice() -> None:
 @pytest.mark.parametrize("params_file", SHIPPED)
 def test_every_key_a_shipped_stage_reads_is_written_out(params_file: str) -> None:
     """The shipped params files state every key their stages read (no slice relies on a
-    key being absent), and each slice holds only its stage's keys."""
+    key being absent; a model block left out slices as ``{}``), and each slice holds only
+    its stage's keys."""
     raw = yaml.safe_load((ROOT / params_file).read_text())
     top = parse_params(raw, params_file).top
+    raw = pd.normalised(raw, top)
     for name, (kind, fields) in pd.stage_instances(top).items():
         expected = {t.format(**fields) for t in pd.STAGE_KEYS[kind]}
         assert set(pd.slice_of(raw, kind, fields)) == expected, (params_file, name)
@@ -119,7 +123,11 @@ def test_digest_params_writes_one_slice_per_stage_and_rewrites_it_identically(
     out = tmp_path / "params"
     texts = {p.name: p.read_text() for p in out.iterdir()}
     assert texts == texts_of(SHIPPED_TEXT)
-    assert len(texts) == 89 and f"the params of {len(texts)} stages" in first.output
+    # one slice per stage of the shipped study: 4 entries x (simulate, 4 RBF sets and their
+    # fits, 7 models without an RBF set, 5 multi-step fits, evaluate), 5 bilinear fits on
+    # each of the 2 input entries, 2 control stages, the report
+    assert len(texts) == 4 * (1 + 2 * 4 + 7 + 5 + 1) + 5 * 2 + 2 + 1
+    assert f"the params of {len(texts)} stages" in first.output
     dkn = json.loads(texts["train-peg-dkn.json"])
     assert dkn["stage"] == "train-peg-dkn"
     assert dkn["params"]["train.peg.dkn"]["max_epochs"] == 40

@@ -1,51 +1,56 @@
 """``control.<entry>``: the params block of the entry's control task, picked by its ``task`` key.
 
 Every task registered in :data:`koopcli.systems.TASKS` brings its ``Config``
-(``ControlTask.Config``); :data:`AnyControlConfig` is their discriminated union, so a new task
-adds its params here without editing this file or ``koopcli.params``. An absent ``task`` key
-picks the task whose ``task`` field has a default (the block's tracking task).
-
-Importing this module imports every task's module, which is light by contract (numpy and
-pydantic at the top, the plants and solvers where they are used).
+(``ControlTask.Config``) and names the system it runs on in
+:data:`koopcli.systems.TASK_SYSTEMS`; a block without a ``task`` key takes its system's first
+task. Only the named task's module is imported (a stage that reads no control block imports
+none), so a new task adds its params without editing this file or ``koopcli.params``.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Union
+from collections.abc import Mapping
+from typing import Any
 
-from pydantic import Discriminator, Tag
-
-from koopcli.systems import TASKS
-from koopcli.systems.block.tracking import TrackingConfig as ControlConfig
-from koopcli.systems.peg.insertion import InsertionConfig as PegControlConfig
-
-_TASKS = {name: TASKS[name] for name in TASKS}
-
-TASK_SYSTEMS: dict[str, str] = {name: task.system for name, task in _TASKS.items()}
-"""Control task -> the system module it runs on."""
-
-CONTROL_TASKS: dict[str, str] = {}
-"""System module -> the control task it provides (``control.<entry>.task``): the first
-registered where a system provides several (:data:`TASK_SYSTEMS` holds them all)."""
-for _name, _system in TASK_SYSTEMS.items():
-    CONTROL_TASKS.setdefault(_system, _name)
-
-DEFAULT_TASK: str = next(name for name, task in _TASKS.items()
-                         if not task.Config.model_fields["task"].is_required())
-"""The task of a ``control.<entry>`` block without a ``task`` key."""
+from koopcli.errors import did_you_mean
+from koopcli.systems import TASK_SYSTEMS
 
 
-def _task_of(value: Any) -> str:
-    if isinstance(value, dict):
-        return str(value.get("task", DEFAULT_TASK))
-    return str(getattr(value, "task", DEFAULT_TASK))
+def tasks_of(module: str) -> list[str]:
+    """The control tasks system module ``module`` provides, in registry order."""
+    return [task for task, system in TASK_SYSTEMS.items() if system == module]
 
 
-AnyControlConfig = Annotated[
-    Union[tuple(Annotated[task.Config, Tag(name)] for name, task in _TASKS.items())],  # noqa: UP007
-    Discriminator(_task_of),
-]
-"""``control.<entry>``: picked by its ``task`` key (absent: :data:`DEFAULT_TASK`'s)."""
+def task_name(block: Mapping[str, Any], module: str) -> str:
+    """The task a ``control.<entry>`` block names (``task``), or the first task of the entry's
+    system ``module``; ``ValueError`` when the task is unknown or runs on another system."""
+    offered = tasks_of(module)
+    task = block.get("task") if isinstance(block, Mapping) else None
+    if task is None:
+        if not offered:
+            raise ValueError(f"system {module!r} has no control task (tasks: "
+                             f"{', '.join(sorted(TASK_SYSTEMS))})")
+        return offered[0]
+    if task not in TASK_SYSTEMS:
+        raise ValueError(f"task {task!r} is unknown{did_you_mean(str(task), TASK_SYSTEMS)}; "
+                         f"{module!r} offers {', '.join(offered) or 'none'}")
+    if TASK_SYSTEMS[task] != module:
+        raise ValueError(f"task {task!r} does not run on system {module!r}; set task to one "
+                         f"of {', '.join(offered) or 'none (it has no control task)'}")
+    return str(task)
 
-__all__ = ["CONTROL_TASKS", "DEFAULT_TASK", "TASK_SYSTEMS", "AnyControlConfig", "ControlConfig",
-           "PegControlConfig"]
+
+def __getattr__(name: str) -> Any:
+    # the tasks' Configs under their historical names, imported on first use
+    if name == "ControlConfig":
+        from koopcli.systems.block.tracking import TrackingConfig
+
+        return TrackingConfig
+    if name == "PegControlConfig":
+        from koopcli.systems.peg.insertion import InsertionConfig
+
+        return InsertionConfig
+    raise AttributeError(f"module 'koopcli.control.config' has no attribute {name!r}")
+
+
+__all__ = ["task_name", "tasks_of"]

@@ -31,74 +31,98 @@ class ModelSpec:
     uses_rbf: bool = False
     """Lifts with its own RBF set from cluster-rbf (list it under ``rbf_models``)."""
     deep: bool = False
-    """Trains with torch: its params carry ``device``; imported lazily."""
-    colour: str = "tab:green"
+    """A deep Koopman model: its lift is a trained encoder (torch, imported lazily)."""
+    base_colour: str = "tab:green"
+    """The family's colour in the report's figures (a variant shades its base's)."""
     refines: str | None = None
     """The model whose fitted artefact this one starts from (``<base>_ms``: list the base
     under ``multistep``; ``<base>_bl``: under ``bilinear.bases``)."""
     needs_inputs: bool = False
     """Only for entries with recorded inputs (``bilinear.entries``)."""
+    refinable: bool = False
+    """Fits a linear Koopman model with a lift: it has a multi-step (``<name>_ms``) and a
+    bilinear (``<name>_bl``) variant, derived here from the family's entry."""
+    variant: str | None = None
+    """``"ms"`` or ``"bl"`` for a derived variant, ``None`` for a family."""
 
     @property
     def estimator(self) -> type[Estimator]:
         """The estimator class (its module is imported on first use)."""
         return resolve(self.estimator_ref)  # type: ignore[no-any-return]
 
+    @property
+    def uses_torch(self) -> bool:
+        """Fits with torch (a deep model, or a multi-step fit): its params carry ``device``."""
+        return self.deep or self.variant == "ms"
+
+    @property
+    def colour(self) -> str:
+        """The colour of the report's figures: the family's, or its base's shaded (darker for
+        a multi-step fit, lighter for a bilinear form)."""
+        if self.variant is None or self.refines not in MODELS:
+            return self.base_colour
+        from matplotlib.colors import to_hex, to_rgb  # the report's import, not the registry's
+
+        rgb = to_rgb(MODELS[self.refines].colour)
+        if self.variant == "ms":
+            return to_hex(tuple(0.55 * c for c in rgb))
+        return to_hex(tuple(c + 0.45 * (1.0 - c) for c in rgb))
+
 
 _M = "koopcli.models."
 _EDMD_RBF = _M + "edmd:EdmdRbf"
-_MS = _M + "multistep:MultiStep"
-_BL = _M + "bilinear:Bilinear"
 
-MODELS: dict[str, ModelSpec] = {
+FAMILIES: dict[str, ModelSpec] = {
     "rbf": ModelSpec(_EDMD_RBF, "EDMD on k-means-placed Gaussian RBFs", uses_rbf=True,
-                     colour="tab:blue"),
+                     base_colour="tab:blue", refinable=True),
     "rbf_large": ModelSpec(_EDMD_RBF, "EDMD-RBF at the best size found by the sweep",
-                           uses_rbf=True, colour="tab:cyan"),
+                           uses_rbf=True, base_colour="tab:cyan", refinable=True),
     "rbf_uniform": ModelSpec(_EDMD_RBF, "EDMD on RBFs drawn uniformly in the data box "
-                             "(placement baseline)", uses_rbf=True, colour="tab:gray"),
-    "rbf_ms": ModelSpec(_MS, "rbf refined on multi-step rollouts (same lift)",
-                        colour="navy", refines="rbf"),
-    "rbf_large_ms": ModelSpec(_MS, "rbf_large refined on multi-step rollouts",
-                              colour="teal", refines="rbf_large"),
-    "rbf_uniform_ms": ModelSpec(_MS, "rbf_uniform refined on multi-step rollouts",
-                                colour="dimgray", refines="rbf_uniform"),
-    "poly_ms": ModelSpec(_MS, "poly refined on multi-step rollouts (same monomials)",
-                         colour="darkolivegreen", refines="poly"),
-    "dmd_ms": ModelSpec(_MS, "DMD on [x, 1] refined on multi-step rollouts",
-                        role="yardstick", colour="indigo", refines="dmd"),
-    "rbf_bl": ModelSpec(_BL, "rbf with a bilinear input term (same lift)",
-                        colour="royalblue", refines="rbf", needs_inputs=True),
-    "rbf_large_bl": ModelSpec(_BL, "rbf_large with a bilinear input term",
-                              colour="darkcyan", refines="rbf_large", needs_inputs=True),
-    "rbf_uniform_bl": ModelSpec(_BL, "rbf_uniform with a bilinear input term",
-                                colour="slategray", refines="rbf_uniform", needs_inputs=True),
-    "poly_bl": ModelSpec(_BL, "poly with a bilinear input term (same monomials)",
-                         colour="yellowgreen", refines="poly", needs_inputs=True),
-    "dkn_bl": ModelSpec(_BL, "dkn's learned lift, K and B with a bilinear input term",
-                        colour="darkorange", refines="dkn", needs_inputs=True),
-    "combined_bl": ModelSpec(_BL, "combined's lift, K and B with a bilinear input term",
-                             colour="firebrick", refines="combined", needs_inputs=True),
-    "dmd_bl": ModelSpec(_BL, "DMD on [x, 1] with a bilinear input term",
-                        role="yardstick", colour="plum", refines="dmd", needs_inputs=True),
+                             "(placement baseline)", uses_rbf=True, base_colour="tab:gray",
+                             refinable=True),
     "poly": ModelSpec(_M + "poly:Poly", "EDMD on monomials of the standardised state",
-                      colour="tab:olive"),
+                      base_colour="tab:olive", refinable=True),
     "dkn": ModelSpec(_M + "dkn:Dkn", "Deep Koopman Network, eq. (4)", deep=True,
-                     colour="tab:orange"),
+                     base_colour="tab:orange", refinable=True),
     "combined": ModelSpec(_M + "combined:Combined", "DKN with the fixed RBFs in the lift, "
-                          "eq. (4) with gamma_RBF", uses_rbf=True, deep=True, colour="tab:red"),
+                          "eq. (4) with gamma_RBF", uses_rbf=True, deep=True,
+                          base_colour="tab:red", refinable=True),
     "dmd": ModelSpec(_M + "edmd:Dmd", "DMD with a constant: linear on [x, 1]", role="yardstick",
-                     colour="tab:purple"),
+                     base_colour="tab:purple", refinable=True),
     "knn": ModelSpec(_M + "knn:Knn", "mean of the k nearest training trajectories by initial "
-                     "state", role="yardstick", colour="tab:brown"),
+                     "state", role="yardstick", base_colour="tab:brown"),
     "freeze": ModelSpec(_M + "edmd:Freeze", "the initial state held: x_t = x_0",
-                        role="yardstick", colour="black"),
+                        role="yardstick", base_colour="black"),
     "knn_state": ModelSpec(_M + "knn_state:KnnState", "mean future of the k nearest training "
                            "samples, shifted to start at the state", role="yardstick",
-                           colour="sienna"),
+                           base_colour="sienna"),
     "cv": ModelSpec(_M + "constant_velocity:ConstantVelocity", "constant velocity: q += dt "
-                    "qdot, qdot held", role="yardstick", colour="goldenrod"),
+                    "qdot, qdot held", role="yardstick", base_colour="goldenrod"),
 }
+"""The model families, each fitted from the data (or a yardstick)."""
+
+VARIANTS: dict[str, tuple[str, str, bool]] = {
+    "ms": (_M + "multistep:MultiStep", "refitted on multi-step rollouts in modal form (same "
+           "lift)", False),
+    "bl": (_M + "bilinear:Bilinear", "with a bilinear input term (same lift)", True),
+}
+"""Variant suffix -> (estimator, what it does to its base, needs recorded inputs)."""
+
+
+def _variants(families: dict[str, ModelSpec]) -> dict[str, ModelSpec]:
+    out = {}
+    for base, spec in families.items():
+        if not spec.refinable:
+            continue
+        for suffix, (ref, what, inputs) in VARIANTS.items():
+            out[f"{base}_{suffix}"] = ModelSpec(
+                ref, f"{base} {what}", role=spec.role, refines=base, needs_inputs=inputs,
+                variant=suffix)
+    return out
+
+
+MODELS: dict[str, ModelSpec] = {**FAMILIES, **_variants(FAMILIES)}
+"""Every model by name: the families and their derived variants."""
 
 FITTED: Registry[type[FittedModel]] = Registry({
     "linear": _M + "base:LinearKoopman",
@@ -118,6 +142,12 @@ def multistep_name(base: str) -> str:
 def bilinear_name(base: str) -> str:
     """The registry name of ``base`` with a bilinear input term."""
     return f"{base}_bl"
+
+
+def variant_of(name: str) -> str | None:
+    """``"ms"`` / ``"bl"`` when ``name`` is a derived variant, else None."""
+    spec = MODELS.get(name)
+    return None if spec is None else spec.variant
 
 
 _BASE = ("Estimator", "FitContext", "FitResult", "FittedModel", "LinearKoopman", "ModelConfig",
@@ -146,6 +176,7 @@ def get_model(name: str) -> ModelSpec:
 
 
 __all__ = [
+    "FAMILIES",
     "FITTED",
     "BilinearKoopman",
     "MODELS",
@@ -160,4 +191,5 @@ __all__ = [
     "bilinear_name",
     "get_model",
     "multistep_name",
+    "variant_of",
 ]

@@ -236,6 +236,9 @@ class FitContext:
     """The model's time step, s (output interval times stride); ``None`` when unknown."""
     base: FittedModel | None = None
     """The fitted member a refining model starts from (the one-step fit of ``<base>_ms``)."""
+    pose: tuple[int, ...] | None = None
+    """Indices of the states the study reports (its headline error), for fits that score
+    predictions as the evaluation does; ``None``: every state."""
 
 
 class FittedModel(ABC):

@@ -120,7 +120,7 @@ def _solve_times(data_dir: Path, entry: str, fp: str) -> dict[str, Any]:
 def _stale(params: Params, data_dir: Path, entry: str, m: ControlResults) -> str | None:
     """Why the results are not those params.yaml and the artefacts on disk would give."""
     rerun = f"rerun koop control --system {entry}"
-    current = dump(params.top.control[entry]) if entry in params.top.control else None
+    current = dump(params.control(entry)) if entry in params.top.control else None
     if m.params != current or m.seed != params.seed:
         return (f"Control results are stale (made with other control.{entry} params or seed "
                 f"than params.yaml holds); {rerun}.")

@@ -37,27 +37,28 @@ def refinements(names: list[str]) -> list[tuple[str, str]]:
 
 
 def multistep_rows(summary: Metrics) -> tuple[list[str], list[list[object]]]:
-    """Header and one row per (base, refined) pair: from-rest ``to_end`` and measured at the
-    longest horizon, each model's interval and the paired ``refined - base``."""
+    """Header and one row per (base, refined) pair and use: from rest (to the end of the
+    task) and from measured states at every horizon, each model's interval and the paired
+    ``refined - base`` with its verdict."""
     names = list(summary.models)
     ms = summary.measured
-    last = max(ms.horizons, key=steps) if ms.horizons else None
+    uses: list[tuple[str, Any, Any]] = [
+        ("from rest, to end", lambda m: summary.models[m].pose_nrmse[TO_END],
+         summary.comparisons.get(TO_END, []))]
+    for h in sorted(ms.horizons, key=steps) if ms.horizons else []:
+        uses.append((f"measured, h = {steps(h)}", lambda m, h=h: ms.models[m].pose_nrmse[h],
+                     ms.comparisons.get(h, [])))
     rows: list[list[object]] = []
     for base, refined in refinements(names):
-        row: list[object] = [base, refined,
-                             interval_cell(summary.models[base].pose_nrmse[TO_END]),
-                             interval_cell(summary.models[refined].pose_nrmse[TO_END]),
-                             *difference_cells(summary.comparisons[TO_END], refined, base)]
-        if last is not None:
-            row += [interval_cell(ms.models[base].pose_nrmse[last]),
-                    interval_cell(ms.models[refined].pose_nrmse[last]),
-                    *difference_cells(ms.comparisons[last], refined, base)]
-        rows.append(row)
-    header = ["one-step", "multi-step", "from rest to end: one-step",
-              "multi-step", "multi-step - one-step", "verdict"]
-    if last is not None:
-        header += [f"measured h{steps(last)}: one-step", "multi-step",
-                   "multi-step - one-step", "verdict"]
+        for label, interval, comparisons in uses:
+            try:
+                one, multi = interval(base), interval(refined)
+            except KeyError:
+                continue
+            rows.append([base, refined, label, interval_cell(one), interval_cell(multi),
+                         *difference_cells(comparisons, refined, base)])
+    header = ["one-step", "multi-step", "use", "one-step fit", "multi-step fit",
+              "multi-step - one-step", "verdict"]
     return header, rows
 
 
@@ -67,9 +68,14 @@ def multistep_section(doc: Document, summary: Metrics) -> str | None:
         return None
     anchor = doc.heading("One-step vs multi-step fits, per dictionary", 3)
     doc.paragraph(
-        "Each multi-step model is its one-step fit (least squares on one-step pairs, the same "
-        "lift) refined on multi-step rollouts. Per dictionary: each model's pose nRMSE from "
-        "rest up to the end of the task and from measured states at the longest horizon, mean "
+        "Each multi-step model (<model>_ms) keeps its one-step fit's lift and C and refits K "
+        "(and B) in modal form, K = P D P^-1 with every eigenvalue inside the unit circle by "
+        "construction, on rollouts of the training windows: from each window's first state "
+        "to its end and from states drawn along it at the measured-state horizons, each term "
+        "relative to the one-step fit's. "
+        "Early stopping on held-out training drops keeps the best iterate that is worse than "
+        "the one-step fit on none of those terms, so a refinement that found nothing better "
+        "returns its base unchanged. Per dictionary and use: each model's pose nRMSE, mean "
         f"[{summary.confidence:.0%} interval], and the paired difference multi-step minus "
         "one-step on the same drops with its verdict (negative: the refinement helps)."
     )

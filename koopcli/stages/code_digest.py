@@ -59,6 +59,9 @@ of :data:`BY_SYSTEM` are keyed by system module: a key of one entry takes that e
 
 BY_SYSTEM = "koopcli.systems"
 
+TASK_REGISTRY = "koopcli.systems:TASKS"
+"""Keyed by task name: an entry takes the tasks of its system (``TASK_SYSTEMS``)."""
+
 CONTRACT = "koopcli.stages.contract"
 """Every stage's params are built and scoped by it (the CLI's ``contract.load``): a root of
 every family beside the stage's module."""
@@ -110,6 +113,16 @@ def _registry(package: Package, ref: str) -> dict[str, set[str]]:
     return found.registries[name]
 
 
+def _system_of(ref: str, key: str) -> str:
+    """The system module a :data:`BY_SYSTEM` registry's entry ``key`` belongs to: the key
+    itself for the systems, the task's system for the control tasks."""
+    if ref == TASK_REGISTRY:
+        from koopcli.systems import TASK_SYSTEMS
+
+        return TASK_SYSTEMS.get(key, key)
+    return key
+
+
 def lookups(package: Package, keys: Iterable[str], module: str | None = None) -> set[str]:
     """The registry references a stage reading params ``keys`` takes; ``module``: the
     system module of the entry the keys name (``systems.<entry>``)."""
@@ -122,7 +135,8 @@ def lookups(package: Package, keys: Iterable[str], module: str | None = None) ->
                 keyed = _registry(package, ref)
                 one_entry = len(parts) > 1 and module is not None
                 for entry_key, refs in keyed.items():
-                    if ref.startswith(BY_SYSTEM + ":") and one_entry and entry_key != module:
+                    if ref.startswith(BY_SYSTEM + ":") and one_entry \
+                            and _system_of(ref, entry_key) != module:
                         continue
                     taken.update(refs)
     return taken

@@ -38,6 +38,11 @@ TASKS: Registry[type[ControlTask]] = Registry({
 runs on (``ControlTask.system``). Its module is imported to validate the params, so it keeps
 its plant and planners in modules it imports where it uses them."""
 
+TASK_SYSTEMS: dict[str, str] = {"block": "block", "peg": "peg"}
+"""Control task -> the system module it runs on (its class's ``system``, which a test holds
+to this), known without importing the task: a block without ``task`` takes its system's
+first."""
+
 _BASE = ("SimulationConfig", "SimulationResult", "System")
 
 
@@ -66,5 +71,6 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'koopcli.systems' has no attribute {name!r}")
 
 
-__all__ = ["MODULES", "RECORDED", "SYSTEMS", "TASKS", "SimulationConfig", "SimulationResult",
+__all__ = ["MODULES", "RECORDED", "SYSTEMS", "TASKS", "TASK_SYSTEMS", "SimulationConfig",
+           "SimulationResult",
            "System", "get_system", "get_task"]
