@@ -156,8 +156,9 @@ train:                       # only what the study sets: a model without a block
 control:                     # Koopman MPC through contact, closed loop on the true block
   block_u:                   # `koop params control.block_u` lists every setting
     # one Koopman MPC per model trained on block_u's inputs; poly_bl is planned by the
-    # bilinear SQP (rbf_bl: 7 ms a step, 50 s of the stage, left out for the 30-min budget)
-    models: [rbf, rbf_large, combined, poly, poly_bl]
+    # bilinear SQP (rbf_bl: 7 ms a step, 50 s of the stage, left out for the 30-min budget);
+    # dmd (linear on [x, 1], no lift): does the lift matter for control?
+    models: [rbf, rbf_large, combined, poly, poly_bl, dmd, rbf_ms, combined_ms]
   peg_u:                     # Koopman MPC guides the peg into the hole; `koop params control.peg_u`
     task: peg                # 50 tasks of 0.15 s, MPPI reference on all of them: ~1 min on 2 cores
     # <base>_bl: bilinear, planned by a linearised QP about the last plan (1.4 ms a step at

@@ -472,17 +472,7 @@ def control(
     with _writing(out_dir, metrics):
         s = stage.run(p, system, data_dir, out_dir, metrics,
                       a.timing_path(data_dir, system, "control"))
-    rows = []
-    for name, block in s["metrics"]["controllers"].items():
-        every = block["subsets"]["all"]
-        if "final_error" not in every:  # the peg's insertion task
-            rows.append(f"{name} inserted {every['success']['n']}/{every['n_tasks']}, "
-                        f"wedged {every['wedged']['n']}, solve median "
-                        f"{s['solve_times'][name]['median_s'] * 1e3:.3g} ms")
-            continue
-        rows.append(f"{name} success {every['success']['n']}/{every['n_tasks']}, final error "
-                    f"{every['final_error']['mean'] * 1e3:.1f} mm, solve median "
-                    f"{s['solve_times'][name]['median_s'] * 1e3:.3g} ms")
+    rows = s["results"].headline(s["solve_times"])  # the task's own headline metric
     print(f"wrote {out_dir}, {metrics}: " + "; ".join(rows))
 
 
