@@ -36,7 +36,7 @@ simulate:
     n_val: 50
     duration: 3.0            # s per trajectory
     dt: 0.01                 # output sample interval, s
-    method: LSODA
+    integrator: LSODA         # as the peg calls it
     rtol: 1.0e-8
     atol: 1.0e-10
   block_u:                   # the block of `block` under a recorded random force (issue 12)
@@ -153,13 +153,15 @@ train:                       # only what the study sets: a model without a block
     stride: 5
     dkn: {n_observables: 250, windows_per_epoch: 4096, max_epochs: 40}   # one seed: budget
     combined: {windows_per_epoch: 4096, max_epochs: 40}
-control:                     # Koopman MPC through contact, closed loop on the true block
+control:                     # closed-loop control stages by name, each on the entry it names
   block_u:                   # `koop params control.block_u` lists every setting
+    entry: block_u           # the block's tracking, on the block under recorded forces
     # one Koopman MPC per model trained on block_u's inputs; poly_bl is planned by the
     # bilinear SQP (rbf_bl: 7 ms a step, 50 s of the stage, left out for the 30-min budget);
     # dmd (linear on [x, 1], no lift): does the lift matter for control?
     models: [rbf, rbf_large, combined, poly, poly_bl, dmd, rbf_ms, combined_ms]
   peg_u:                     # Koopman MPC guides the peg into the hole; `koop params control.peg_u`
+    entry: peg_u             # the insertion decided in flight (the easy case)
     task: peg                # 50 tasks of 0.15 s, MPPI reference on all of them: ~1 min on 2 cores
     # <base>_bl: bilinear, planned by a linearised QP about the last plan (1.4 ms a step at
     # n_lift 84, 5.6 ms at 257: rbf_bl, 45/50 when tried, is left out for the 30-min budget)

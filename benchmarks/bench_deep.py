@@ -24,7 +24,8 @@ import numpy as np
 from koopcli.models.base import FitContext, TrainingSet
 from koopcli.models.combined import Combined, CombinedConfig
 from koopcli.models.dkn import Dkn, DknConfig
-from koopcli.observables.rbf import RbfLift, StateScaling
+from koopcli.observables.rbf import RbfLift
+from koopcli.observables.scaling import StateScaling
 
 
 @dataclass(frozen=True)

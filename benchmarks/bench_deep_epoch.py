@@ -74,8 +74,11 @@ def wrap_gen(owner: Any, attr: str, name: str) -> None:
 def instrument() -> None:
     import torch
 
-    from koopcli.models import deep_export, deep_fit, deep_source, deep_trainer
-    from koopcli.models.deep_net import DeepKoopmanNet
+    from koopcli.models.deep import export as deep_export
+    from koopcli.models.deep import fit as deep_fit
+    from koopcli.models.deep import source as deep_source
+    from koopcli.models.deep import trainer as deep_trainer
+    from koopcli.models.deep.net import DeepKoopmanNet
 
     grad = torch.is_grad_enabled
     wrap(deep_trainer, "multistep_loss",

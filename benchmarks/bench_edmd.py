@@ -30,7 +30,7 @@ from koopcli.models.base import state_output_map
 from koopcli.models.edmd import bounded
 from koopcli.models.linear_fit import accumulate_gram, solve_koopman
 from koopcli.observables import state_lift
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 from koopcli.params import load_params
 from koopcli.stages import cluster_rbf, simulate
 from koopcli.stats import paired_difference

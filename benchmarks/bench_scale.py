@@ -118,7 +118,8 @@ def _lift(data: Any) -> Any:
     import numpy as np
 
     from koopcli.observables import state_lift
-    from koopcli.observables.rbf import RbfLift, StateScaling
+    from koopcli.observables.rbf import RbfLift
+    from koopcli.observables.scaling import StateScaling
 
     first = next(iter(data.train.strided(5).blocks()))
     samples = first.reshape(-1, first.shape[-1])

@@ -19,14 +19,14 @@ import json
 import shutil
 import subprocess
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import ValidationError
 
 from koopcli.errors import KoopError
 from koopcli.metrics_schema import TO_END, parse_headline_view
+from koopcli.sweep_model import Experiment, Row, Skipped, Summary, SweepError
 
 SWEEPS_DIR = Path("data") / "sweeps"
 """Git-tracked home of the sweep summaries (not a DVC output; the report reads it)."""
@@ -34,32 +34,6 @@ SWEEPS_DIR = Path("data") / "sweeps"
 SUMMARY, TABLE, PLOT = "summary.json", "summary.csv", "error_vs_lift.png"
 METRICS = ("pose_nrmse", "nrmse")
 PARAMS_FILE = "params.yaml"
-
-
-class SweepError(KoopError):
-    """No usable experiments, dvc missing or failing, or unreadable ``exp show`` JSON."""
-
-
-@dataclass(frozen=True)
-class Experiment:
-    """One finished experiment (or baseline commit) of ``dvc exp show``.
-
-    ``params`` maps dotted keys (``cluster_rbf.block.rbf.eps``; keys of params files
-    other than params.yaml are prefixed with ``<file>:``) to values; ``metrics`` maps each
-    metrics file (``data/block/metrics.json``) to its parsed content.
-    """
-
-    name: str
-    rev: str
-    baseline: str
-    params: dict[str, Any]
-    metrics: dict[str, Any]
-
-
-@dataclass(frozen=True)
-class Skipped:
-    name: str
-    reason: str
 
 
 # --- dvc exp show --json --------------------------------------------------------------
@@ -158,42 +132,6 @@ def parse_exp_show(doc: Any) -> tuple[list[Experiment], list[Skipped]]:
 
 
 # --- rows ------------------------------------------------------------------------------
-
-
-class Row(BaseModel):
-    """One experiment x model of the sweep."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    experiment: str
-    baseline: str
-    rev: str
-    params: dict[str, Any]
-    model: str
-    n_lift: int | None
-    mean: float | None
-    ci_low: float | None
-    ci_high: float | None
-    seed_low: float | None
-    seed_high: float | None
-    n_members: int
-    n_drops: int
-
-
-class Summary(BaseModel):
-    """``data/sweeps/<name>/summary.json``."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    name: str
-    entry: str
-    metric: str
-    horizon: str
-    confidence: float | None
-    swept: list[str]
-    experiments: list[str]
-    skipped: list[dict[str, str]]
-    rows: list[Row]
 
 
 def swept_params(experiments: Sequence[Experiment]) -> list[str]:

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from koopcli.models.base import ChunkedTrainingSet, LinearKoopman, TrainingSet
-from koopcli.models.deep_net import DeepKoopmanNet
+from koopcli.models.deep.net import DeepKoopmanNet
 from koopcli.models.spectral import state_units_to_scaled
 from koopcli.observables import Concat
 from koopcli.observables.encoder import EncoderLift

@@ -15,18 +15,28 @@ def frictionless(**kw) -> SlidingBlock:
     )
 
 
-@pytest.mark.parametrize("method", ["LSODA", "Radau", "BDF"])
-def test_frictionless_block_is_a_harmonic_oscillator(method: str) -> None:
-    block = frictionless(mass=2.0, stiffness=8.0, duration=3.0, dt=0.01, method=method)
+@pytest.mark.parametrize("integrator", ["LSODA", "Radau", "BDF"])
+def test_frictionless_block_is_a_harmonic_oscillator(integrator: str) -> None:
+    block = frictionless(mass=2.0, stiffness=8.0, duration=3.0, dt=0.01, integrator=integrator)
     x0 = np.array([[1.5, -0.7], [-0.2, 1.9]])
     t = block.config.time_grid()
     x = block.simulate(x0, t).x
     w = np.sqrt(8.0 / 2.0)
     exact_x = x0[:, :1] * np.cos(w * t) + x0[:, 1:] / w * np.sin(w * t)
     exact_v = -x0[:, :1] * w * np.sin(w * t) + x0[:, 1:] * np.cos(w * t)
-    tol = 1e-5 if method == "LSODA" else 1e-4
+    tol = 1e-5 if integrator == "LSODA" else 1e-4
     np.testing.assert_allclose(x[..., 0], exact_x, atol=tol)
     np.testing.assert_allclose(x[..., 1], exact_v, atol=tol)
+
+
+def test_the_integrator_is_named_as_the_pegs_and_the_old_key_says_so() -> None:
+    """Issue 33: the block's ``simulate.<entry>.method`` is ``integrator``, as the peg's."""
+    assert BlockConfig(integrator="Radau").integrator == "Radau"
+    assert "integrator" in BlockConfig.model_fields and "method" not in BlockConfig.model_fields
+    with pytest.raises(ValidationError, match="unknown key 'method'; did you mean 'integrator'"):
+        BlockConfig(method="Radau")
+    with pytest.raises(ValidationError):
+        BlockConfig(integrator="RK45")  # the allowed values are the stiff solvers, as before
 
 
 def test_energy_never_increases_with_friction() -> None:

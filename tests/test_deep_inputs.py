@@ -9,11 +9,12 @@ torch = pytest.importorskip("torch")
 
 from koopcli.models.base import FitContext, TrainingSet  # noqa: E402
 from koopcli.models.combined import Combined, CombinedConfig  # noqa: E402
-from koopcli.models.deep_loss import LossWeights, multistep_loss  # noqa: E402
-from koopcli.models.deep_net import DeepKoopmanNet  # noqa: E402
+from koopcli.models.deep.loss import LossWeights, multistep_loss  # noqa: E402
+from koopcli.models.deep.net import DeepKoopmanNet  # noqa: E402
 from koopcli.models.dkn import Dkn, DknConfig  # noqa: E402
 from koopcli.observables.encoder import EncoderLift  # noqa: E402
-from koopcli.observables.rbf import RbfLift, StateScaling  # noqa: E402
+from koopcli.observables.rbf import RbfLift  # noqa: E402
+from koopcli.observables.scaling import StateScaling  # noqa: E402
 from tests.deep_helpers import chunked  # noqa: E402
 
 SMALL = dict(

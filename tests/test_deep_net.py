@@ -20,7 +20,8 @@ from koopcli.models.spectral import (
 )
 from koopcli.observables import Concat, state_lift
 from koopcli.observables.encoder import ACTIVATIONS, EncoderLift
-from koopcli.observables.rbf import RbfLift, StateScaling
+from koopcli.observables.rbf import RbfLift
+from koopcli.observables.scaling import StateScaling
 
 
 def random_encoder(rng, n_state=3, hidden=(7, 5), n_obs=4, activation="elu") -> EncoderLift:
@@ -46,17 +47,38 @@ def random_rbf(rng, n_state=3, n_rbf=6) -> RbfLift:
 def test_importing_the_models_does_not_import_torch():
     code = (
         "import sys, koopcli.models, koopcli.models.dkn, koopcli.models.combined, "
-        "koopcli.models.spectral, koopcli.models.deep_config, koopcli.observables, "
+        "koopcli.models.spectral, koopcli.models.deep.config, koopcli.observables, "
         "koopcli.io.artefacts, koopcli.stages.evaluate; "
         "sys.exit(1 if 'torch' in sys.modules else 0)"
     )
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 
+def test_the_deep_family_is_one_package_whose_settings_restore_torch():
+    """Issue 33: the deep models' nine modules are ``models/deep/``, not ``models/deep_*``;
+    the torch settings a fit runs under (shared with the modal fits) have a public home."""
+    from pathlib import Path
+
+    import koopcli.models
+
+    root = Path(koopcli.models.__file__).parent
+    assert not sorted(root.glob("deep_*.py"))
+    assert sorted(p.stem for p in (root / "deep").glob("*.py")) == [
+        "__init__", "checkpoint", "config", "export", "fit", "loss", "net", "settings",
+        "source", "trainer", "windows"]
+    torch = pytest.importorskip("torch")
+    from koopcli.models.deep.settings import torch_settings
+
+    threads = torch.get_num_threads()
+    with torch_settings("cpu"):
+        assert torch.get_num_threads() >= 1
+    assert torch.get_num_threads() == threads
+
+
 @pytest.mark.parametrize("name", sorted(ACTIVATIONS))
 def test_numpy_activations_match_torch(name):
     torch = pytest.importorskip("torch")
-    from koopcli.models.deep_net import TORCH_ACTIVATIONS
+    from koopcli.models.deep.net import TORCH_ACTIVATIONS
 
     a = np.concatenate([np.linspace(-30, 30, 601), [-1e-8, 0.0, 1e-8, 19.999, 20.001]])
     expected = TORCH_ACTIVATIONS[name]()(torch.as_tensor(a, dtype=torch.float64)).numpy()

@@ -13,13 +13,14 @@ torch = pytest.importorskip("torch")
 from koopcli.errors import TrainingDivergedError  # noqa: E402
 from koopcli.models.base import FitContext, LinearKoopman, TrainingSet  # noqa: E402
 from koopcli.models.combined import Combined, CombinedConfig  # noqa: E402
-from koopcli.models.deep_loss import LossWeights, multistep_loss  # noqa: E402
-from koopcli.models.deep_net import DeepKoopmanNet  # noqa: E402
-from koopcli.models.deep_windows import WindowSampler  # noqa: E402
+from koopcli.models.deep.loss import LossWeights, multistep_loss  # noqa: E402
+from koopcli.models.deep.net import DeepKoopmanNet  # noqa: E402
+from koopcli.models.deep.windows import WindowSampler  # noqa: E402
 from koopcli.models.dkn import Dkn, DknConfig  # noqa: E402
 from koopcli.observables import Concat  # noqa: E402
 from koopcli.observables.encoder import EncoderLift  # noqa: E402
-from koopcli.observables.rbf import RbfLift, StateScaling  # noqa: E402
+from koopcli.observables.rbf import RbfLift  # noqa: E402
+from koopcli.observables.scaling import StateScaling  # noqa: E402
 from tests.deep_helpers import friction_block, net_from_model  # noqa: E402
 
 # A fit small enough for a test: seconds on 2 cores.
@@ -351,7 +352,7 @@ def test_a_full_disk_keeps_the_previous_checkpoint_and_names_the_file(tmp_path, 
     import errno
 
     from koopcli.errors import ArtefactError
-    from koopcli.models import deep_checkpoint
+    from koopcli.models.deep import checkpoint as deep_checkpoint
 
     path = deep_checkpoint.checkpoint_path(tmp_path, "dkn")
     deep_checkpoint.save_checkpoint(path, {"epoch": 1})
@@ -374,7 +375,7 @@ def test_a_full_disk_keeps_the_previous_checkpoint_and_names_the_file(tmp_path, 
 
 
 def test_checkpoint_torch_write_failure_is_one_error(tmp_path, monkeypatch):
-    from koopcli.models import deep_checkpoint
+    from koopcli.models.deep import checkpoint as deep_checkpoint
 
     path = deep_checkpoint.checkpoint_path(tmp_path, "dkn")
 
@@ -392,7 +393,7 @@ def test_checkpoint_torch_write_failure_is_one_error(tmp_path, monkeypatch):
 
 
 def test_checkpoint_temporary_files_are_unique(tmp_path, monkeypatch):
-    from koopcli.models import deep_checkpoint
+    from koopcli.models.deep import checkpoint as deep_checkpoint
 
     seen = []
     save = torch.save
@@ -407,6 +408,40 @@ def test_checkpoint_temporary_files_are_unique(tmp_path, monkeypatch):
     deep_checkpoint.save_checkpoint(path, {"epoch": 2})
     assert len(set(seen)) == 2 and all(p.parent == path.parent and p != path for p in seen)
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_checkpoints_are_staged_as_every_output_is(tmp_path):
+    """Issue 33: a checkpoint is written through ``koopcli.atomic.staged``: what a killed run
+    left beside it is removed, and a second writer of the same checkpoint is refused."""
+    import subprocess
+    import sys
+    import textwrap
+
+    from koopcli.errors import ArtefactError
+    from koopcli.models.deep import checkpoint as deep_checkpoint
+
+    path = deep_checkpoint.checkpoint_path(tmp_path, "dkn")
+    (tmp_path / f".{path.name}.tmp-0badf00d").write_bytes(b"a killed run's half")
+    deep_checkpoint.save_checkpoint(path, {"epoch": 1})
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+    hold = textwrap.dedent("""
+        import sys, time
+        from pathlib import Path
+        from koopcli.atomic import output_lock
+        with output_lock(Path(sys.argv[1])):
+            print("locked", flush=True)
+            time.sleep(60)
+    """)
+    holder = subprocess.Popen([sys.executable, "-c", hold, str(path)], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(ArtefactError, match="another koop process is writing it"):
+            deep_checkpoint.save_checkpoint(path, {"epoch": 2})
+    finally:
+        holder.kill()
+        holder.wait()
+    assert torch.load(path, weights_only=True) == {"epoch": 1}
 
 
 def test_a_converging_fit_stops_by_patience_before_its_cap():
@@ -434,7 +469,7 @@ def test_min_delta_left_out_of_the_dump_at_its_default():
 
 
 def test_divergence_after_a_finished_epoch_keeps_the_best_state(block_data, monkeypatch):
-    from koopcli.models import deep_trainer
+    from koopcli.models.deep import trainer as deep_trainer
 
     # a constant lr: the cosine's depends on max_epochs
     cfg = DknConfig(**{**TINY, "max_epochs": 5, "lr_schedule": "constant"})
@@ -459,7 +494,7 @@ def test_divergence_after_a_finished_epoch_keeps_the_best_state(block_data, monk
 def test_the_monitor_scores_what_is_exported(block_data):
     """The watched value of an epoch is the validation rollout NRMSE of that epoch's net,
     refitted on the monitor's training trajectories: with all of them, the export itself."""
-    from koopcli.models.deep_source import spread_indices
+    from koopcli.models.deep.source import spread_indices
 
     cfg = DknConfig(**{**TINY, "max_epochs": 3, "refit": True, "monitor_trajectories": 10_000})
     fit = Dkn(cfg).fit(TrainingSet.full(block_data), FitContext(seed=3))
@@ -487,7 +522,7 @@ def test_the_eq4_monitor_and_a_fit_without_refit_watch_the_validation_loss(block
 def test_an_epoch_whose_lift_cannot_be_refitted_is_no_better_epoch(block_data, monkeypatch):
     """A lift the monitor's refit fails on (non-finite, singular) scores inf, not a crash;
     the fit goes on and keeps the best epoch that could be refitted."""
-    from koopcli.models import deep_fit
+    from koopcli.models.deep import fit as deep_fit
 
     real_export = deep_fit.export_model
     calls = {"n": 0}

@@ -9,9 +9,10 @@ torch = pytest.importorskip("torch")
 
 from koopcli.models.base import FitContext, FitResult, TrainingSet  # noqa: E402
 from koopcli.models.combined import Combined, CombinedConfig  # noqa: E402
-from koopcli.models.deep_source import chunked_scaling, part_view  # noqa: E402
+from koopcli.models.deep.source import chunked_scaling, part_view  # noqa: E402
 from koopcli.models.dkn import Dkn, DknConfig  # noqa: E402
-from koopcli.observables.rbf import RbfLift, StateScaling  # noqa: E402
+from koopcli.observables.rbf import RbfLift  # noqa: E402
+from koopcli.observables.scaling import StateScaling  # noqa: E402
 from tests.deep_helpers import chunked, friction_block  # noqa: E402
 
 # 60 trajectories of 121 samples; 256 windows of 9 samples per epoch read 2304 samples at

@@ -10,7 +10,8 @@ from koopcli.models.base import FitContext, LinearKoopman, TrainingSet
 from koopcli.models.edmd import Dmd, EdmdConfig, EdmdRbf, Freeze, FreezeConfig
 from koopcli.models.linear_fit import MIN_RIDGE, accumulate_gram, fit_edmd, solve_koopman
 from koopcli.observables import state_lift
-from koopcli.observables.rbf import RbfLift, StateScaling, kmeans_centers
+from koopcli.observables.rbf import RbfLift, kmeans_centers
+from koopcli.observables.scaling import StateScaling
 
 A = np.array([[0.99, 0.05], [-0.05, 0.97]])
 B = np.array([0.02, -0.01])
@@ -190,3 +191,37 @@ def test_spectral_bound_of_the_linear_fits() -> None:
     # only the unstable mode moved
     lam = np.sort(np.abs(bounded.spectrum()))
     np.testing.assert_allclose(lam, [0.5, 1.0, 1.0], atol=1e-9)
+
+
+def test_one_window_iterator_serves_memory_and_blocks_alike() -> None:
+    """Issue 33: the windows (and inputs) of a training set in memory and of the same set
+    read in uneven row blocks are one iterator's, in the same groups, bit for bit."""
+    from koopcli.models.base import ChunkedTrainingSet, pair_groups, window_groups
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(7, 6, 2))
+    u = rng.normal(size=(7, 5, 1))
+    length = np.array([6, 1, 4, 2, 0, 6, 3])
+    memory = TrainingSet(x, length, u=u)
+    cuts = [0, 2, 3, 7]  # blocks of 2, 1 and 4 rows
+
+    def blocks(a):
+        return lambda: (a[lo:hi] for lo, hi in zip(cuts[:-1], cuts[1:], strict=True))
+
+    chunked = ChunkedTrainingSet(blocks(x), length, 2, input_blocks=blocks(u), n_input=1)
+    for max_pairs in (1, 4, 7, 10**6):
+        groups = list(pair_groups(length, max_pairs))
+        assert [r for g in groups for r in g] == [0, 2, 3, 5, 6]
+        mem_w, blk_w = list(memory.window_chunks(max_pairs)), list(chunked.window_chunks(max_pairs))
+        mem_u, blk_u = list(memory.input_chunks(max_pairs)), list(chunked.input_chunks(max_pairs))
+        assert [len(g) for g in mem_w] == [len(g) for g in groups] == [len(g) for g in blk_w]
+        assert [len(g) for g in mem_u] == [len(g) for g in blk_u] == [len(g) for g in groups]
+        for group, ws, wb, us, ub in zip(groups, mem_w, blk_w, mem_u, blk_u, strict=True):
+            for i, a, b, c, d in zip(group, ws, wb, us, ub, strict=True):
+                assert a.tobytes() == b.tobytes() == x[i, : length[i]].tobytes()
+                assert c.tobytes() == d.tobytes() == u[i, : length[i] - 1].tobytes()
+                assert np.shares_memory(a, x) and not np.shares_memory(b, x)
+    with pytest.raises(ValueError, match="the blocks held 3 trajectories, the lengths 7"):
+        list(window_groups([x[:3]], length))
+    with pytest.raises(ValueError, match="more trajectories than the 7 lengths"):
+        list(window_groups([x, x[:1]], length))

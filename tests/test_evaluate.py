@@ -158,7 +158,9 @@ def test_pose_error_in_display_units_from_rest_and_measured(exact_study) -> None
     std = summary["normalisation_std"][0]
     for name in ("dmd", "freeze"):
         rest = summary["models"][name]
-        assert set(rest["pose_error"]) == {"x"}
+        # the pose (x) and the velocity the block also reports in physical units (m/s)
+        assert set(rest["pose_error"]) == {"x", "xdot"}
+        assert rest["pose_units"] == {"x": "mm", "xdot": "m/s"}
         # from rest: the RMS of pose_rmse (same steps), its interval from the family
         assert rest["pose_error"]["x"]["mean"] == pytest.approx(rest["pose_rmse"]["x"]["mean"],
                                                                 rel=1e-12, abs=1e-12)
@@ -175,6 +177,7 @@ def test_pose_error_in_display_units_from_rest_and_measured(exact_study) -> None
                 continue
             scored += 1
             assert states["x"]["mean"] == pytest.approx(nrmse * std * 1e3, rel=1e-9, abs=1e-9)
+            assert states["xdot"]["mean"] >= 0.0
             assert states["x"]["n_drops"] == measured["pose_nrmse"][key]["n_drops"]
         assert scored >= 1
     freeze = summary["models"]["freeze"]["pose_error"]["x"]

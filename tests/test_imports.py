@@ -31,9 +31,8 @@ UPWARD = ("koopcli.io", "koopcli.params", "koopcli.stages", "typer")
 """What a math package never imports."""
 
 KNOWN_CYCLE_EDGES: dict[tuple[str, str], str] = {
-    # sweep.py <-> report/sweep.py (sweep plots through the report; the report types rows
-    # with sweep's): issue 33's move of the sweep's data model below both modules removes it
-    ("koopcli.report.sweep", "koopcli.sweep"): "the sweep agent (issue 33, 'the moves')",
+    # none left: sweep.py <-> report/sweep.py went in issue 33 (the rows and the summary
+    # moved to sweep_model.py, below both)
 }
 """Edges of today's circles, left to the work that removes them (edge -> who removes it)."""
 

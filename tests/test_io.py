@@ -15,7 +15,8 @@ from koopcli.io import store
 from koopcli.io.artefacts import Split, read_trajectories, write_trajectories
 from koopcli.models import LinearKoopman
 from koopcli.observables import state_lift
-from koopcli.observables.rbf import RbfLift, StateScaling
+from koopcli.observables.rbf import RbfLift
+from koopcli.observables.scaling import StateScaling
 
 from .conftest import as_folder
 
@@ -321,3 +322,49 @@ def test_rewriting_a_folder_artefact_packs_it(tmp_path: Path) -> None:
     assert path.is_file()
     assert np.array_equal(store.open_group(path, "model", "x").array("K"), 2 * np.eye(2))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.zarr"]
+
+
+# --- one staging helper for every output ---------------------------------------------
+
+
+def test_every_writer_stages_through_one_helper(tmp_path: Path, monkeypatch) -> None:
+    """Issue 33: artefacts, files and folders are written by ``koopcli.atomic.staged``: a
+    failure keeps the previous output and names it, the temporaries go, a folder and a file
+    replace each other."""
+    import errno
+
+    from koopcli import atomic
+
+    seen: list[Path] = []
+    real = atomic.staged
+
+    def spy(path):
+        seen.append(Path(path))
+        return real(path)
+
+    monkeypatch.setattr(store, "staged", spy)
+    out = tmp_path / "out"
+    store.write_file_atomic(out, "one\n")
+    store.write_folder_atomic(out, {"a.txt": "a", "b.txt": "b"})   # a folder where a file was
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt", "b.txt"]
+    store.write_file_atomic(out, b"two\n")                          # and back
+    assert out.read_bytes() == b"two\n"
+    store.write_group(tmp_path / "g.zarr", "x", {"a": np.zeros(2)}, {})
+    assert seen == [out, out, out, tmp_path / "g.zarr"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.zarr", "out"]
+
+    with pytest.raises(ArtefactError) as info, atomic.staged(out) as stage:
+        stage.tmp.write_text("half")
+        stage.result = stage.sibling(".zip")
+        stage.result.write_text("half a zip")
+        raise OSError(errno.ENOSPC, "No space left on device", str(stage.result))
+    message = str(info.value)
+    assert message.startswith(f"{out}: cannot be written (No space left on device)")
+    assert ".tmp-" not in message and "free disk space and rerun" in message
+    assert out.read_bytes() == b"two\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.zarr", "out"]
+    with pytest.raises(KeyError), atomic.staged(out) as stage:   # not an OSError: as it is
+        stage.tmp.write_text("three\n")
+        raise KeyError("x")
+    assert out.read_bytes() == b"two\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.zarr", "out"]

@@ -7,7 +7,7 @@ import pytest
 
 from koopcli.models import FitContext, TrainingSet
 from koopcli.models.knn import Knn, KnnConfig, NearestTrajectories
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 
 
 def trajectories(n_traj: int = 6, n_steps: int = 15, seed: int = 0) -> np.ndarray:

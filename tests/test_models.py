@@ -135,6 +135,27 @@ def test_registry_facts() -> None:
         get_model("gp")
 
 
+def test_consumers_take_the_yardsticks_they_need_from_the_registry() -> None:
+    """Issue 33: a yardstick family says which kind it is; the report looks the kind up, so
+    renaming a family (or registering another of a kind) changes the registry alone."""
+    from typing import get_args
+
+    from koopcli.models import Yardstick, yardstick
+    from koopcli.report import bilinear, peg
+
+    for kind in get_args(Yardstick):
+        name = yardstick(kind)
+        assert MODELS[name].role == "yardstick" and MODELS[name].variant is None, kind
+    assert [yardstick(k) for k in ("lookup_initial", "lookup_state", "linear", "hold")] == [
+        "knn", "knn_state", "dmd", "freeze"]
+    assert {s.yardstick for s in MODELS.values() if s.role == "koopman"} == {None}
+    assert {s.yardstick for s in MODELS.values() if s.variant is not None} == {None}
+    assert peg.OUTCOME_REFERENCE == yardstick("lookup_initial")
+    assert bilinear.DMD == yardstick("linear")
+    with pytest.raises(KeyError, match="0 yardsticks of kind 'oracle'"):
+        yardstick("oracle")  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("name", sorted(n for n, s in MODELS.items() if s.uses_rbf))
 def test_rbf_models_need_their_rbf_set(name: str, training: TrainingSet) -> None:
     spec = MODELS[name]

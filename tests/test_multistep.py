@@ -276,3 +276,31 @@ def test_the_cli_trains_a_refined_model_from_its_base_and_evaluate_refuses_a_sta
     assert koop("train", *common, "--model", "rbf").exit_code == 0
     stale = koop("evaluate", *common)
     assert stale.exit_code == 2 and "rbf_ms.zarr: stale" in stale.output
+
+
+def test_a_fit_that_only_gets_worse_starts_again_with_smaller_steps(training, base) -> None:
+    # learning rates far too large for the first attempt: it must back off, then improve
+    result = refine(training, base, lr_basis=3.0, lr_modes=3.0, backoff=1e-3, max_iters=120,
+                    warmup=10, eval_every=5)
+    info, h = result.info, result.history
+    assert info["backoffs"] >= 1 and not info["returned_base"]
+    assert info["best_val_rest"] < info["base_val_rest"]
+    epochs = np.asarray(h["epoch"])
+    assert np.all(np.diff(epochs) > 0)  # one iteration count over the attempts
+    assert sorted(set(h["lr_scale"])) == sorted({1.0, 1e-3})
+    assert epochs[-1] <= 120  # the attempts share one budget
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine")
+def test_the_fit_on_cuda_refines_as_on_the_cpu(training, base) -> None:
+    """The GPU path fits and exports a float64 model like the CPU path (not bit-identical:
+    CUDA kernels sum in another order), its held-out terms of the same size."""
+    cfg = {"n_drops": 40, "max_iters": 60, "eval_every": 5, "patience": 4, "warmup": 5}
+    on_cpu = MultiStep(MultiStepConfig(device="cpu", **cfg)).fit(
+        training, FitContext(seed=1, base=base, device="cpu"))
+    on_gpu = MultiStep(MultiStepConfig(device="cuda", **cfg)).fit(
+        training, FitContext(seed=1, base=base, device="cuda"))
+    assert on_gpu.model.K.dtype == np.float64 and np.all(np.isfinite(on_gpu.model.K))
+    assert np.max(np.abs(np.linalg.eigvals(on_gpu.model.K))) <= 1.0
+    assert on_gpu.info["best_val_rest"] <= on_gpu.info["base_val_rest"]
+    assert on_gpu.info["best_val_rest"] < 1.5 * on_cpu.info["best_val_rest"]

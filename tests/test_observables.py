@@ -289,3 +289,37 @@ def test_polynomial_settings_are_checked() -> None:
         PolynomialLift(np.array([[-1, 2]]), StateScaling(np.zeros(2), np.ones(2)))
     with pytest.raises(ValueError, match="do not match"):
         PolynomialLift(np.array([[1, 2, 0]]), StateScaling(np.zeros(2), np.ones(2)))
+
+
+def test_state_scaling_is_stored_one_way_under_the_names_the_artefacts_use() -> None:
+    """Issue 33: ``StateScaling`` has its module and one stored form; every holder keeps the
+    array names its artefacts (and ``koop export``) always had."""
+    from koopcli.models.knn import NearestTrajectories
+    from koopcli.models.knn_state import NearestSamples
+    from koopcli.observables import scaling
+
+    rng = np.random.default_rng(5)
+    s = random_scaling(rng)
+    assert StateScaling is scaling.StateScaling
+    stored = s.to_arrays()
+    assert list(stored) == ["scale_mean", "scale_std"]
+    assert list(s.to_arrays("norm")) == ["norm_mean", "norm_std"]
+    assert all(v.dtype == np.float64 for v in stored.values())
+    back = StateScaling.from_arrays({**stored, "other": np.zeros(1)})
+    assert back.mean.tobytes() == s.mean.tobytes() and back.std.tobytes() == s.std.tobytes()
+    x = rng.normal(size=(4, 5, N_STATE))
+    holders = {
+        ("centers", "scale_mean", "scale_std"): RbfLift(rng.normal(size=(4, N_STATE)), s, 0.5),
+        ("exponents", "scale_mean", "scale_std"): PolynomialLift(
+            monomial_exponents(N_STATE, 2, 2), s),
+        ("norm_mean", "norm_std", "w0", "b0", "w1", "b1"): random_encoder(rng, (5,)),
+        ("trajectories", "scale_mean", "scale_std"): NearestTrajectories(x, s, 2),
+        ("windows", "length", "scale_mean", "scale_std"): NearestSamples(
+            x, np.array([5, 3, 4, 2]), s, 2),
+    }
+    for names, holder in holders.items():
+        arrays = holder.to_arrays()
+        assert tuple(arrays) == names, type(holder).__name__
+        again = type(holder).from_arrays(arrays, holder.attrs()).to_arrays()
+        assert {k: v.tobytes() for k, v in again.items()} == {
+            k: v.tobytes() for k, v in arrays.items()}

@@ -13,11 +13,11 @@ from koopcli.observables.rbf import (
     Rbf,
     RbfConfig,
     RbfLift,
-    StateScaling,
     default_eps,
     kmeans_centers,
     uniform_centers,
 )
+from koopcli.observables.scaling import StateScaling
 
 finite = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
 

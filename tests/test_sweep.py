@@ -152,6 +152,23 @@ def test_outputs_are_byte_stable(exp_show: list, tmp_path: Path) -> None:
     assert header[:4] == ["experiment", "baseline", EPS, N_CENTERS]
 
 
+def test_the_data_model_sits_below_both_sweep_modules(exp_show: list) -> None:
+    """Issue 33: the rows and the summary live in ``sweep_model``, which the builder
+    (``sweep``) and the report (``report.sweep``) import and which imports neither."""
+    import ast
+
+    from koopcli import sweep_model
+
+    for name in ("Experiment", "Row", "Skipped", "Summary", "SweepError"):
+        assert getattr(sweep, name) is getattr(sweep_model, name)
+    s = sweep.summarise(*sweep.parse_exp_show(exp_show), "block", "grid")
+    assert sweep_model.Summary.model_validate_json(sweep.summary_json(s)) == s
+    for module in (sweep_model, sys.modules["koopcli.report.sweep"]):
+        tree = ast.parse(Path(module.__file__).read_text())
+        names = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert "koopcli.sweep" not in names and "koopcli.report.sweep" not in names
+
+
 def test_report_section_embeds_the_plot_and_the_table(exp_show: list) -> None:
     s = sweep.summarise(*sweep.parse_exp_show(exp_show), "block", "grid")
     doc = Document("t")

@@ -11,7 +11,7 @@ import pytest
 from koopcli.models import FITTED, MODELS, FitContext, LinearKoopman, TrainingSet
 from koopcli.models.constant_velocity import ConstantVelocityModel, constant_velocity_map
 from koopcli.models.knn_state import NearestSamples
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 
 DT = 0.005
 

@@ -1,12 +1,13 @@
 """Atomic, checked zarr v3 groups: write to a temporary sibling, verify, then swap it in.
 
-Writing:
+Writing (every output, through :func:`koopcli.atomic.staged`):
 - A failed or interrupted write leaves the previous artefact untouched. A write error (a
   full disk, a read-only folder) becomes an ``ArtefactError`` that names the artefact, not
   its temporary sibling.
 - Only one process writes an output at a time: ``output_lock`` holds an ``flock`` on a
   hidden lock file beside it. The holder removes what killed runs of the same output left
-  behind (``.<name>.tmp-*``, ``.<name>.old-*``).
+  behind (``.<name>.tmp-*``, ``.<name>.old-*``). Both live in :mod:`koopcli.atomic`
+  (re-exported here), below ``io``, so the deep fits' checkpoints are written the same way.
 - Arrays are chunked along their first axis into pieces of about ``CHUNK_BYTES``. Each
   chunk carries a CRC32C checksum, and each array records its shape, dtype, a BLAKE2b
   digest of its bytes and whether it is finite.
@@ -34,14 +35,9 @@ Attributes are plain JSON.
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import hashlib
 import json
 import math
-import os
-import shutil
-import uuid
 import zipfile
 from collections.abc import AsyncIterator, Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -54,6 +50,9 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 from zarr.storage import ZipStore
 
 from koopcli import __version__
+from koopcli.atomic import lock_path as lock_path  # the CLI and tests take them from here
+from koopcli.atomic import output_lock as output_lock
+from koopcli.atomic import staged
 from koopcli.errors import ArtefactError
 
 SCHEMA_VERSION = 2
@@ -65,114 +64,6 @@ MEMORY_HEADROOM = 0.8
 """An array may use at most this share of the memory that is free when it is loaded."""
 
 Tree = Mapping[str, "np.ndarray | Tree"]
-
-
-# --- errors -------------------------------------------------------------------------
-
-
-def _advice(exc: OSError) -> str:
-    if exc.errno == errno.ENOSPC or exc.errno == errno.EDQUOT:
-        return "free disk space and rerun"
-    if exc.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
-        return "the folder is not writable; choose another path or fix its permissions"
-    if exc.errno in (errno.ENOTDIR, errno.EEXIST):
-        return "a file stands where a folder should be"
-    return "check the path"
-
-
-def write_error(path: Path, exc: OSError) -> ArtefactError:
-    """The one-line error for a failed write of ``path`` (the artefact, not a temp file)."""
-    why = exc.strerror or type(exc).__name__
-    return ArtefactError(
-        f"{path}: cannot be written ({why}); {_advice(exc)}; the previous {path.name}, "
-        "if any, was kept"
-    )
-
-
-# --- locking and leftovers ----------------------------------------------------------
-
-_HELD: dict[Path, tuple[int, int]] = {}
-"""Locks this process holds: resolved output path -> (file descriptor, depth)."""
-
-
-def lock_path(path: Path) -> Path:
-    return path.with_name(f".{path.name}.lock")
-
-
-def clean_leftovers(path: Path) -> list[Path]:
-    """Remove temporary and aside copies of ``path`` left by killed runs; call under the lock.
-
-    A run killed between moving the old artefact aside and moving the new one in leaves no
-    ``path`` and one ``.old-*`` copy: that copy is the last good artefact and is put back.
-    """
-    removed: list[Path] = []
-    if not path.parent.is_dir():
-        return removed
-    aside = sorted(path.parent.glob(f".{path.name}.old-*"))
-    if not path.exists() and len(aside) == 1:
-        os.replace(aside[0], path)
-    for pattern in (f".{path.name}.tmp-*", f".{path.name}.old-*"):
-        for stale in path.parent.glob(pattern):
-            if stale.is_dir():
-                shutil.rmtree(stale, ignore_errors=True)
-            else:
-                stale.unlink(missing_ok=True)
-            removed.append(stale)
-    return removed
-
-
-@contextmanager
-def output_lock(path: str | Path) -> Iterator[None]:
-    """Hold the write lock of output ``path`` (re-entrant within a process).
-
-    A second process that asks for it gets an ``ArtefactError`` at once. The lock file is
-    removed on release; a holder checks it locked the file that is on disk, so a release
-    racing a new lock cannot let two writers in.
-    """
-    path = Path(path)
-    key = path.resolve()
-    if key in _HELD:
-        fd, depth = _HELD[key]
-        _HELD[key] = (fd, depth + 1)
-        try:
-            yield
-        finally:
-            fd, depth = _HELD[key]
-            _HELD[key] = (fd, depth - 1)
-        return
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise write_error(path, exc) from None
-    lock = lock_path(path)
-    while True:
-        try:
-            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise write_error(path, exc) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise ArtefactError(
-                f"{path}: another koop process is writing it (lock {lock.name}); wait for it "
-                "to finish"
-            ) from None
-        try:
-            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
-        except FileNotFoundError:
-            same = False
-        if same:
-            break
-        os.close(fd)  # the holder before us removed it between our open and lock
-    _HELD[key] = (fd, 1)
-    try:
-        clean_leftovers(path)
-        yield
-    finally:
-        fd, depth = _HELD.pop(key)
-        lock.unlink(missing_ok=True)
-        os.close(fd)
 
 
 # --- writing ------------------------------------------------------------------------
@@ -343,44 +234,18 @@ def pack(folder: Path, target: Path) -> None:
             archive.writestr(info, file.read_bytes())
 
 
-def _swap(tmp: Path, path: Path, tag: str) -> None:
-    if not path.exists():
-        os.replace(tmp, path)
-        return
-    old = path.with_name(f".{path.name}.old-{tag}")
-    os.replace(path, old)
-    try:
-        os.replace(tmp, path)
-    except BaseException:
-        os.replace(old, path)
-        raise
-    if old.is_dir():
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        old.unlink(missing_ok=True)
-
-
 @contextmanager
 def open_writer(path: str | Path, kind: str) -> Iterator[GroupWriter]:
     """Write artefact ``path`` of type ``kind``: fill the writer, and on a clean exit it is
-    sealed (digests, attrs) and swapped in. Holds the output's lock throughout."""
+    sealed (digests, attrs), packed and swapped in (:func:`koopcli.atomic.staged`: under
+    the output's lock, the previous artefact kept on any failure)."""
     path = Path(path)
-    tag = uuid.uuid4().hex[:8]
-    tmp = path.with_name(f".{path.name}.tmp-{tag}")
-    packed = path.with_name(f".{path.name}.tmp-{tag}.zip")
-    with output_lock(path):
-        try:
-            writer = GroupWriter(path, tmp, kind)
-            yield writer
-            writer._seal()
-            pack(tmp, packed)
-            _swap(packed, path, tag)
-        except OSError as exc:
-            raise write_error(path, exc) from None
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
-            packed.unlink(missing_ok=True)
+    with staged(path) as stage:
+        writer = GroupWriter(path, stage.tmp, kind)
+        yield writer
+        writer._seal()
+        stage.result = stage.sibling(".zip")
+        pack(stage.tmp, stage.result)
 
 
 def write_group(
@@ -398,39 +263,21 @@ def write_group(
 
 
 def write_file_atomic(path: str | Path, text: str | bytes) -> None:
-    """Write a text (or bytes) file via a temporary sibling and rename, under the output's
-    lock."""
-    path = Path(path)
-    with output_lock(path):
-        tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-        try:
-            if isinstance(text, bytes):
-                tmp.write_bytes(text)
-            else:
-                tmp.write_text(text)
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise write_error(path, exc) from None
-        finally:
-            tmp.unlink(missing_ok=True)
+    """Write a text (or bytes) file atomically (:func:`koopcli.atomic.staged`)."""
+    with staged(path) as stage:
+        if isinstance(text, bytes):
+            stage.tmp.write_bytes(text)
+        else:
+            stage.tmp.write_text(text)
 
 
 def write_folder_atomic(path: str | Path, files: Mapping[str, str]) -> None:
-    """Replace folder ``path`` by one holding exactly ``files`` (name -> text): written into
-    a temporary sibling, then swapped in, under the output's lock."""
-    path = Path(path)
-    with output_lock(path):
-        tag = uuid.uuid4().hex[:8]
-        tmp = path.with_name(f".{path.name}.tmp-{tag}")
-        try:
-            tmp.mkdir(parents=True)
-            for name, text in files.items():
-                (tmp / name).write_text(text)
-            _swap(tmp, path, tag)
-        except OSError as exc:
-            raise write_error(path, exc) from None
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+    """Replace folder ``path`` by one holding exactly ``files`` (name -> text), atomically
+    (:func:`koopcli.atomic.staged`)."""
+    with staged(path) as stage:
+        stage.tmp.mkdir(parents=True)
+        for name, text in files.items():
+            (stage.tmp / name).write_text(text)
 
 
 # --- reading ------------------------------------------------------------------------

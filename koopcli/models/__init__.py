@@ -17,6 +17,12 @@ if TYPE_CHECKING:
     from koopcli.models.base import Estimator, FittedModel
 
 Role = Literal["koopman", "yardstick"]
+Yardstick = Literal["lookup_initial", "lookup_state", "linear", "hold", "constant_velocity"]
+"""What a yardstick family measures against, for the consumers that need a particular one:
+``lookup_initial`` the nearest training drops by initial state (reads outcomes off real
+drops), ``lookup_state`` the nearest training samples' futures, ``linear`` a linear model on
+the state itself (DMD: what a lift must beat), ``hold`` the initial state held,
+``constant_velocity`` the velocity held."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,9 @@ class ModelSpec:
     bilinear (``<name>_bl``) variant, derived here from the family's entry."""
     variant: str | None = None
     """``"ms"`` or ``"bl"`` for a derived variant, ``None`` for a family."""
+    yardstick: Yardstick | None = None
+    """A yardstick family's kind (:data:`Yardstick`), one family per kind, looked up by
+    :func:`yardstick`; ``None`` for a Koopman model and for the derived variants."""
 
     @property
     def estimator(self) -> type[Estimator]:
@@ -88,16 +97,18 @@ FAMILIES: dict[str, ModelSpec] = {
                           "eq. (4) with gamma_RBF", uses_rbf=True, deep=True,
                           base_colour="tab:red", refinable=True),
     "dmd": ModelSpec(_M + "edmd:Dmd", "DMD with a constant: linear on [x, 1]", role="yardstick",
-                     base_colour="tab:purple", refinable=True),
+                     base_colour="tab:purple", refinable=True, yardstick="linear"),
     "knn": ModelSpec(_M + "knn:Knn", "mean of the k nearest training trajectories by initial "
-                     "state", role="yardstick", base_colour="tab:brown"),
+                     "state", role="yardstick", base_colour="tab:brown",
+                     yardstick="lookup_initial"),
     "freeze": ModelSpec(_M + "edmd:Freeze", "the initial state held: x_t = x_0",
-                        role="yardstick", base_colour="black"),
+                        role="yardstick", base_colour="black", yardstick="hold"),
     "knn_state": ModelSpec(_M + "knn_state:KnnState", "mean future of the k nearest training "
                            "samples, shifted to start at the state", role="yardstick",
-                           base_colour="sienna"),
+                           base_colour="sienna", yardstick="lookup_state"),
     "cv": ModelSpec(_M + "constant_velocity:ConstantVelocity", "constant velocity: q += dt "
-                    "qdot, qdot held", role="yardstick", base_colour="goldenrod"),
+                    "qdot, qdot held", role="yardstick", base_colour="goldenrod",
+                    yardstick="constant_velocity"),
 }
 """The model families, each fitted from the data (or a yardstick)."""
 
@@ -167,6 +178,16 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'koopcli.models' has no attribute {name!r}")
 
 
+def yardstick(kind: Yardstick) -> str:
+    """The name of the yardstick family of ``kind`` (``yardstick("hold") == "freeze"``): how
+    a consumer names the reference it needs without naming a model."""
+    names = [name for name, spec in MODELS.items() if spec.yardstick == kind]
+    if len(names) != 1:
+        raise KeyError(f"{len(names)} yardsticks of kind {kind!r} ({names}); the registry "
+                       "needs one")
+    return names[0]
+
+
 def get_model(name: str) -> ModelSpec:
     """The model family registered as ``name``; the error lists the valid names."""
     try:
@@ -188,8 +209,10 @@ __all__ = [
     "ModelConfig",
     "ModelSpec",
     "TrainingSet",
+    "Yardstick",
     "bilinear_name",
     "get_model",
     "multistep_name",
     "variant_of",
+    "yardstick",
 ]

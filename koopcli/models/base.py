@@ -38,6 +38,57 @@ class ModelConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+def pair_groups(length: np.ndarray, max_pairs: int = 200_000) -> Iterator[list[int]]:
+    """Indices of the trajectories with at least one pair (``length >= 2``), in order, in
+    groups of about ``max_pairs`` pairs: a group closes once it reaches ``max_pairs``.
+
+    The one grouping every chunked pass over a training set uses, in memory or from disk,
+    so the chunks (and a fit accumulated over them) are the same either way.
+    """
+    rows: list[int] = []
+    count = 0
+    for i, n in enumerate(length):
+        if n < 2:
+            continue
+        rows.append(i)
+        count += int(n) - 1
+        if count >= max_pairs:
+            yield rows
+            rows, count = [], 0
+    if rows:
+        yield rows
+
+
+def window_groups(
+    blocks: Iterable[np.ndarray], length: np.ndarray, max_pairs: int = 200_000,
+    drop: int = 0, copy: bool = False,
+) -> Iterator[list[np.ndarray]]:
+    """The leading ``length[i] - drop`` entries of each row ``i`` of consecutive row
+    ``blocks`` (trajectory order), for the rows :func:`pair_groups` keeps, in its groups.
+
+    ``drop=0`` on state blocks (n_rows, n_steps, n_state) gives the task windows, ``drop=1``
+    on input blocks (n_rows, n_steps - 1, n_input) one input per pair. ``copy``: each
+    window a copy, so a group holds no whole block (blocks read from disk).
+    """
+    closes = {rows[-1] for rows in pair_groups(length, max_pairs)}
+    windows: list[np.ndarray] = []
+    i = 0
+    for block in blocks:
+        for row in block:
+            if i >= len(length):
+                raise ValueError(f"the blocks hold more trajectories than the {len(length)} "
+                                 "lengths")
+            n = int(length[i])
+            if n >= 2:
+                windows.append(np.array(row[: n - drop]) if copy else row[: n - drop])
+                if i in closes:
+                    yield windows
+                    windows = []
+            i += 1
+    if i != len(length):
+        raise ValueError(f"the blocks held {i} trajectories, the lengths {len(length)}")
+
+
 @dataclass(frozen=True)
 class TrainingSet:
     """Training trajectories on the model's time step and the part of each in the task.
@@ -91,33 +142,20 @@ class TrainingSet:
 
     def trajectory_chunks(self, max_pairs: int = 200_000) -> Iterator[list[int]]:
         """Indices of trajectories with at least one pair, in chunks of about ``max_pairs``
-        pairs (a chunk closes once it reaches it)."""
-        rows: list[int] = []
-        count = 0
-        for i, n in enumerate(self.length):
-            if n < 2:
-                continue
-            rows.append(i)
-            count += int(n) - 1
-            if count >= max_pairs:
-                yield rows
-                rows, count = [], 0
-        if rows:
-            yield rows
+        pairs (:func:`pair_groups`)."""
+        return pair_groups(self.length, max_pairs)
 
     def window_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
-        """The task windows ``x[i, :length[i]]`` of the trajectories with a pair, grouped as
-        :meth:`trajectory_chunks` groups them."""
-        for rows in self.trajectory_chunks(max_pairs):
-            yield [self.x[i, : self.length[i]] for i in rows]
+        """The task windows ``x[i, :length[i]]`` of the trajectories with a pair (views),
+        grouped as :meth:`trajectory_chunks` groups them (:func:`window_groups`)."""
+        return window_groups((self.x,), self.length, max_pairs)
 
     def input_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
         """The inputs ``u[i, :length[i] - 1]`` of the windows of :meth:`window_chunks`, in
         the same groups (one input per pair). Needs ``u``."""
         if self.u is None:
             raise ValueError("the training set has no inputs")
-        for rows in self.trajectory_chunks(max_pairs):
-            yield [self.u[i, : self.length[i] - 1] for i in rows]
+        return window_groups((self.u,), self.length, max_pairs, drop=1)
 
     def pair_chunks(self, max_pairs: int = 200_000) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """Consecutive pairs ``(x_t, x_{t+1})`` inside the task windows, in chunks of whole
@@ -173,47 +211,15 @@ class ChunkedTrainingSet:
         return x[inverse], None if u is None else u[inverse]
 
     def input_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
-        """Inputs of the windows of :meth:`window_chunks`, in the same groups."""
+        """Inputs of the windows of :meth:`window_chunks`, in the same groups (copies)."""
         if self.input_blocks is None:
             raise ValueError("the training set has no inputs")
-        windows: list[np.ndarray] = []
-        count = 0
-        i = 0
-        for block in self.input_blocks():
-            for row in block:
-                n = int(self.length[i])
-                i += 1
-                if n < 2:
-                    continue
-                windows.append(np.array(row[: n - 1]))
-                count += n - 1
-                if count >= max_pairs:
-                    yield windows
-                    windows, count = [], 0
-        if windows:
-            yield windows
+        return window_groups(self.input_blocks(), self.length, max_pairs, drop=1, copy=True)
 
     def window_chunks(self, max_pairs: int = 200_000) -> Iterator[list[np.ndarray]]:
-        """Task windows of the trajectories with a pair, in groups that close once they
-        reach ``max_pairs`` pairs (copies: a group holds no whole block)."""
-        windows: list[np.ndarray] = []
-        count = 0
-        i = 0
-        for block in self.blocks():
-            for row in block:
-                n = int(self.length[i])
-                i += 1
-                if n < 2:
-                    continue
-                windows.append(np.array(row[:n]))
-                count += n - 1
-                if count >= max_pairs:
-                    yield windows
-                    windows, count = [], 0
-        if i != self.length.shape[0]:
-            raise ValueError(f"the blocks held {i} trajectories, the lengths {self.length.size}")
-        if windows:
-            yield windows
+        """Task windows of the trajectories with a pair, in the groups of
+        :func:`pair_groups` (copies: a group holds no whole block)."""
+        return window_groups(self.blocks(), self.length, max_pairs, copy=True)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import ClassVar
 from pydantic import Field
 
 from koopcli.models.base import Estimator, FitContext, FitResult, ModelConfig
-from koopcli.models.deep_config import DeepKoopmanConfig
+from koopcli.models.deep.config import DeepKoopmanConfig
 from koopcli.models.linear_fit import TrainingData
 
 
@@ -33,7 +33,7 @@ class Combined(Estimator):
     def fit(self, data: TrainingData, context: FitContext) -> FitResult:
         if context.rbf is None:
             raise ValueError("the combined model needs its RBF set from cluster-rbf")
-        from koopcli.models.deep_fit import fit_deep_koopman
+        from koopcli.models.deep.fit import fit_deep_koopman
 
         return fit_deep_koopman(
             data, context, self.config, "combined", uses_rbf=True, gamma_rbf=self.config.gamma_rbf

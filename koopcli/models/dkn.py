@@ -1,7 +1,7 @@
 """Deep Koopman network (DKN): ``z = [x, 1, g_theta(x)]``, ``K`` a learned linear layer.
 
 The encoder MLP ``g_theta`` and the bias-free ``K`` are trained together on the
-multi-step loss of eq. (4) (``deep_fit``); the states are the first observables, so
+multi-step loss of eq. (4) (``models.deep.fit``); the states are the first observables, so
 ``C = [I 0]``. torch is imported inside :meth:`Dkn.fit` only: the fitted model is a
 :class:`~koopcli.models.base.LinearKoopman` whose encoder lift is numpy.
 """
@@ -13,7 +13,7 @@ from typing import ClassVar
 from pydantic import Field
 
 from koopcli.models.base import Estimator, FitContext, FitResult, ModelConfig
-from koopcli.models.deep_config import DeepKoopmanConfig
+from koopcli.models.deep.config import DeepKoopmanConfig
 from koopcli.models.linear_fit import TrainingData
 
 
@@ -32,6 +32,6 @@ class Dkn(Estimator):
     config: DknConfig
 
     def fit(self, data: TrainingData, context: FitContext) -> FitResult:
-        from koopcli.models.deep_fit import fit_deep_koopman
+        from koopcli.models.deep.fit import fit_deep_koopman
 
         return fit_deep_koopman(data, context, self.config, "dkn", uses_rbf=False)

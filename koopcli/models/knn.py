@@ -18,7 +18,7 @@ from koopcli.models.base import (
     TrainingSet,
 )
 from koopcli.observables import Tree
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 
 
 class NearestTrajectories(FittedModel):
@@ -60,22 +60,15 @@ class NearestTrajectories(FittedModel):
         return self.x[nb, : n_steps + 1].mean(axis=1)
 
     def to_arrays(self) -> Tree:
-        return {
-            "trajectories": self.x,
-            "scale_mean": np.asarray(self.scaling.mean, np.float64),
-            "scale_std": np.asarray(self.scaling.std, np.float64),
-        }
+        return {"trajectories": self.x, **self.scaling.to_arrays()}
 
     def attrs(self) -> dict[str, Any]:
         return {"k": self.k}
 
     @classmethod
     def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> NearestTrajectories:
-        scaling = StateScaling(
-            mean=np.asarray(arrays["scale_mean"], np.float64),
-            std=np.asarray(arrays["scale_std"], np.float64),
-        )
-        return cls(np.asarray(arrays["trajectories"]), scaling, int(attrs["k"]))
+        return cls(np.asarray(arrays["trajectories"]), StateScaling.from_arrays(arrays),
+                   int(attrs["k"]))
 
 
 class KnnConfig(ModelConfig):

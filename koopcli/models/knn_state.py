@@ -30,7 +30,7 @@ from koopcli.models.base import (
     TrainingSet,
 )
 from koopcli.observables import Tree
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 
 if TYPE_CHECKING:
     from scipy.spatial import cKDTree
@@ -114,24 +114,15 @@ class NearestSamples(FittedModel):
         return x0[:, None] + increments.mean(axis=1)
 
     def to_arrays(self) -> Tree:
-        return {
-            "windows": self.x,
-            "length": self.length,
-            "scale_mean": np.asarray(self.scaling.mean, np.float64),
-            "scale_std": np.asarray(self.scaling.std, np.float64),
-        }
+        return {"windows": self.x, "length": self.length, **self.scaling.to_arrays()}
 
     def attrs(self) -> dict[str, Any]:
         return {"k": self.k}
 
     @classmethod
     def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> NearestSamples:
-        scaling = StateScaling(
-            mean=np.asarray(arrays["scale_mean"], np.float64),
-            std=np.asarray(arrays["scale_std"], np.float64),
-        )
-        return cls(np.asarray(arrays["windows"]), np.asarray(arrays["length"]), scaling,
-                   int(attrs["k"]))
+        return cls(np.asarray(arrays["windows"]), np.asarray(arrays["length"]),
+                   StateScaling.from_arrays(arrays), int(attrs["k"]))
 
 
 class KnnStateConfig(ModelConfig):

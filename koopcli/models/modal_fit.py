@@ -247,6 +247,11 @@ class FitSettings:
     """Exponent of the power mean of the relative terms (1: the weighted mean)."""
     batch_fraction: float = 1.0
     """Share of each group's training rows drawn for an iteration (1: every row)."""
+    backoff: float = 0.1
+    """Factor of the learning rates of the attempts after the first (the second on the same
+    share of rollouts, the third on every rollout)."""
+    max_backoffs: int = 2
+    """Restarts from the base at most."""
     seed: int = 0
     """Seed of the row draws."""
 
@@ -263,6 +268,8 @@ class FitOutcome:
     history: dict[str, list[float]] = field(default_factory=dict)
     base_terms: dict[str, float] = field(default_factory=dict)
     best_terms: dict[str, float] = field(default_factory=dict)
+    backoffs: int = 0
+    """Times the fit started again from the base with its learning rates times ``backoff``."""
 
 
 EXACT = 1e-9
@@ -450,12 +457,6 @@ def fit_modal(
     opt = Adam(groups)
     base_lr = [g["lr"] for g in opt.param_groups]
 
-    def lr_factor(it: int) -> float:
-        if it <= s.warmup:
-            return it / max(s.warmup, 1)
-        frac = (it - s.warmup) / max(s.max_iters - s.warmup, 1)
-        return s.lr_final_factor + (1 - s.lr_final_factor) * 0.5 * (1 + math.cos(math.pi * frac))
-
     with torch.no_grad():
         base_train = _terms(model, tdata, inv, s.chunk, lift_fn)
         base_val = _terms(model, vdata, inv, s.chunk, lift_fn)
@@ -463,31 +464,82 @@ def fit_modal(
     # relative change is round-off
     weights = {k: w for k, w in s.weights.items()
                if w > 0 and base_train.get(k, 0.0) > EXACT and base_val.get(k, 0.0) > EXACT}
-    terms = dict(base_train)  # the last training terms, where the gradient is weighted
     if not weights:
         return FitOutcome(None, 0, "exact", 0, {"epoch": [0], "train_loss": [1.0],
                                                 "val_loss": [1.0], "admissible": [1.0]},
                           base_val, dict(base_val))
     # "admissible": no held-out term worse than the base's (by more than the guard)
     history: dict[str, list[float]] = {"epoch": [0], "train_loss": [1.0], "val_loss": [1.0],
-                                       "admissible": [1.0], "lr": [0.0],
+                                       "admissible": [1.0], "lr": [0.0], "lr_scale": [1.0],
+                                       "batch_fraction": [s.batch_fraction],
                                        "spectral_radius": [_radius(model)]}
     for k in base_val:
         history[f"val_{k}"] = [base_val[k]]
-    best_val, best_iter, bad, best_state = 1.0, 0, 0, None
-    watched = 1.0  # the best held-out score so far, admissible or not
-    best_terms = dict(base_val)
-    stop_reason, it = "max_iters", 0
-    train_loss = 1.0
-    rng = np.random.default_rng(s.seed)
-    for it in range(1, s.max_iters + 1):
-        f = lr_factor(it)
+    start = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    start_lift = [q.detach().clone() for q in lift_params]
+    best = {"val": 1.0, "iter": 0, "state": None, "terms": dict(base_val)}
+    done, lr_scale, attempt, fraction = 0, 1.0, 0, s.batch_fraction
+    while True:
+        reason, done = _attempt(model, opt, base_lr, lr_scale, fraction, done, s, tdata,
+                                vdata, inv, lift_fn, lift_params, base_train, base_val,
+                                weights, history, best,
+                                np.random.default_rng([s.seed, attempt]), progress)
+        if best["iter"] > 0 or attempt >= s.max_backoffs \
+                or s.max_iters - done < s.warmup + s.eval_every:
+            break
+        # nothing admissible (the held-out score rose, or a term got worse): start again
+        # from the base with smaller steps
+        with torch.no_grad():
+            model.load_state_dict(start)
+            for q, q0 in zip(lift_params, start_lift, strict=True):
+                q.copy_(q0)
+        opt = Adam(opt.param_groups)
+        attempt += 1
+        # smaller steps first; then every rollout in every step too: the gradient noise of a
+        # share was measured to spoil the most precise term (the block's h = 10, 0.04 % of
+        # its range) while the others improve
+        lr_scale = s.backoff
+        fraction = s.batch_fraction if attempt == 1 else 1.0
+    stop = "no admissible iterate" if reason == "backoff" else reason
+    return FitOutcome(best["state"], int(best["iter"]), stop, done, history, base_val,
+                      best["terms"], attempt)
+
+
+def _attempt(model: ModalKoopman, opt: Adam, base_lr: list[float], lr_scale: float,
+             fraction: float, done: int, s: FitSettings, tdata: dict[str, _Data],
+             vdata: dict[str, _Data], inv: torch.Tensor, lift_fn: LiftFn | None,
+             lift_params: Sequence[nn.Parameter],
+             base_train: dict[str, float], base_val: dict[str, float],
+             weights: dict[str, float], history: dict[str, list[float]],
+             best: dict[str, Any], rng: np.random.Generator,
+             progress: Callable[[int, int, dict[str, float]], None] | None
+             ) -> tuple[str, int]:
+    """One run of the schedule at ``lr_scale`` x the learning rates on a ``fraction`` of the
+    training rollouts per iteration, its iterations counted from ``done``; updates
+    ``history`` and ``best`` (the best admissible iterate). Returns why it ended
+    (``max_iters``, ``patience``, ``diverged``, or ``backoff``: past the warm-up the held-out
+    score is above the base's and nothing admissible was found, so the attempt is cut short)
+    and the iterations counted so far."""
+
+    n_iters = s.max_iters - done  # the attempts share one budget of iterations
+
+    def lr_factor(it: int) -> float:
+        if it <= s.warmup:
+            return it / max(s.warmup, 1)
+        frac = (it - s.warmup) / max(n_iters - s.warmup, 1)
+        return s.lr_final_factor + (1 - s.lr_final_factor) * 0.5 * (1 + math.cos(math.pi * frac))
+
+    terms = dict(base_train)  # the last training terms, where the gradient is weighted
+    watched, bad = 1.0, 0  # the best held-out score of this attempt, admissible or not
+    found = best["iter"] > 0
+    for it in range(1, n_iters + 1):
+        f = lr_factor(it) * lr_scale
         for g, lr in zip(opt.param_groups, base_lr, strict=True):
             g["lr"] = lr * f
         opt.zero_grad()
         batch = tdata
-        if s.batch_fraction < 1.0:  # a seeded share of each group's rows
-            batch = {k: d.subset(np.sort(rng.choice(d.n, max(1, round(s.batch_fraction * d.n)),
+        if fraction < 1.0:  # a seeded share of each group's rows
+            batch = {k: d.subset(np.sort(rng.choice(d.n, max(1, round(fraction * d.n)),
                                                     replace=False)))
                      for k, d in tdata.items()}
         # weighted at the last iteration's terms (the power mean's gradient, one step late)
@@ -495,46 +547,43 @@ def fit_modal(
         terms = _terms(model, batch, inv, s.chunk, lift_fn, backward_scale=scale)
         train_loss = _composite(terms, base_train, weights, s.power)
         if not math.isfinite(train_loss):
-            stop_reason = "diverged"
-            break
+            return "diverged", done + it
         if s.grad_clip is not None:
             nn.utils.clip_grad_norm_([q for g in opt.param_groups for q in g["params"]],
                                      s.grad_clip)
         opt.step()
-        if it % s.eval_every and it != s.max_iters:
+        if it % s.eval_every and it != n_iters:
             continue
         with torch.no_grad():
             vterms = _terms(model, vdata, inv, s.chunk, lift_fn)
         current = _composite(vterms, base_val, weights, s.power)
-        history["epoch"].append(it)
-        history["train_loss"].append(train_loss)
-        history["val_loss"].append(current)
-        history["lr"].append(base_lr[0] * f)
-        history["spectral_radius"].append(_radius(model))
+        guarded = all(vterms[k] <= base_val[k] * (1 + s.guard) for k in weights
+                      if k in vterms and math.isfinite(base_val[k]))
+        row = {"epoch": done + it, "train_loss": train_loss, "val_loss": current,
+               "admissible": float(guarded), "lr": base_lr[0] * f, "lr_scale": lr_scale,
+               "batch_fraction": fraction, "spectral_radius": _radius(model)}
+        for k, v in row.items():
+            history[k].append(v)
         for k in base_val:
             history[f"val_{k}"].append(vterms.get(k, math.nan))
         if progress is not None:
-            progress(it, s.max_iters, {"val_loss": current})
-        guarded = all(vterms[k] <= base_val[k] * (1 + s.guard) for k in weights
-                      if k in vterms and math.isfinite(base_val[k]))
-        history["admissible"].append(float(guarded))
+            progress(done + it, s.max_iters, {"val_loss": current})
         # the fit goes on while the held-out score improves (admissible or not); the kept
         # iterate is the best admissible one
         if math.isfinite(current) and current < watched * (1 - s.min_delta):
             watched, bad = current, 0
         else:
             bad += 1
-        if math.isfinite(current) and guarded and current < best_val * (1 - s.min_delta):
-            best_val, best_iter = current, it
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-            best_terms = dict(vterms)
-            if lift_params:
-                best_state |= {f"lift.{i}": q.detach().clone()
-                               for i, q in enumerate(lift_params)}
+        if math.isfinite(current) and guarded and current < best["val"] * (1 - s.min_delta):
+            best.update(val=current, iter=done + it, terms=dict(vterms),
+                        state={k: v.detach().clone() for k, v in model.state_dict().items()}
+                        | {f"lift.{i}": q.detach().clone() for i, q in enumerate(lift_params)})
+            found = True
+        if not found and it >= s.warmup and not current <= 1.0:
+            return "backoff", done + it
         if bad >= s.patience:
-            stop_reason = "patience"
-            break
-    return FitOutcome(best_state, best_iter, stop_reason, it, history, base_val, best_terms)
+            return "patience", done + it
+    return "max_iters", done + n_iters
 
 
 def _counts(data: dict[str, _Data]) -> dict[str, int]:
@@ -560,7 +609,8 @@ def settings_from(cfg: Any, seed: int = 0) -> FitSettings:
                  **{f"measured_h{h}": cfg.weight_measured / len(cfg.horizons)
                     for h in cfg.horizons}},
         chunk=cfg.chunk, guard=cfg.guard, power=cfg.balance,
-        batch_fraction=cfg.batch_fraction, seed=seed)
+        batch_fraction=cfg.batch_fraction, backoff=cfg.backoff,
+        max_backoffs=cfg.max_backoffs, seed=seed)
 
 
 # --- a fitted model in, a fitted model out -------------------------------------------------
@@ -571,7 +621,7 @@ class TorchEncoder(nn.Module):
 
     def __init__(self, enc: Any, dtype: torch.dtype, device: torch.device) -> None:
         super().__init__()
-        from koopcli.models.deep_net import TORCH_ACTIVATIONS
+        from koopcli.models.deep.net import TORCH_ACTIVATIONS
 
         kw = {"dtype": dtype, "device": device}
         self.act = TORCH_ACTIVATIONS[enc.activation]()
@@ -623,7 +673,7 @@ def refine(base: Any, form: ModalForm, problems: Any, cfg: Any, context: Any,
     ``cfg`` (a ``MultiStepConfig``). Returns the refined model (None when no iterate beat
     the base), the history (one row per held-out evaluation) and facts for ``fit_info``."""
     from koopcli.models.base import LinearKoopman
-    from koopcli.models.deep_fit import _torch_settings
+    from koopcli.models.deep.settings import torch_settings as _torch_settings
     from koopcli.observables.base import Concat
 
     device = torch.device(context.device)  # resolved by the train stage (auto -> cuda/cpu)
@@ -672,6 +722,7 @@ def refine(base: Any, form: ModalForm, problems: Any, cfg: Any, context: Any,
     info: dict[str, Any] = {
         "method": "modal",
         "stop_reason": outcome.stop_reason,
+        "backoffs": int(outcome.backoffs),
         "stopped_epoch": int(outcome.iters),
         "best_epoch": int(outcome.best_iter),
         "returned_base": outcome.state is None,

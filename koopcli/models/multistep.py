@@ -77,9 +77,10 @@ class MultiStepConfig(ModelConfig):
                                 "for early stopping")
     batch_fraction: float = Field(0.25, gt=0, le=1, description="share of the training "
                                   "rollouts drawn (seeded) for each iteration; 1: all of them")
-    max_iters: int = Field(600, ge=1, description="Adam iterations at most")
+    max_iters: int = Field(400, ge=1, description="Adam iterations at most (of every attempt "
+                           "together)")
     eval_every: int = Field(20, ge=1, description="iterations between held-out evaluations")
-    patience: int = Field(8, ge=1, description="held-out evaluations without a better score "
+    patience: int = Field(6, ge=1, description="held-out evaluations without a better score "
                           "that end the fit")
     min_delta: float = Field(1e-3, ge=0, lt=1, description="relative decrease of the "
                              "held-out score that counts as better")
@@ -95,6 +96,11 @@ class MultiStepConfig(ModelConfig):
                             "units of each input column's RMS")
     lr_lift: float = Field(1e-5, gt=0, description="Adam learning rate of a trainable "
                            "(deep) lift's weights")
+    backoff: float = Field(0.1, gt=0, lt=1, description="a fit that found no admissible "
+                           "iterate (ended, or past the warm-up with a held-out score above "
+                           "the base's) starts again from the base with every learning rate "
+                           "times this; a third attempt also on every rollout per iteration")
+    max_backoffs: int = Field(2, ge=0, description="such restarts at most")
     warmup: int = Field(40, ge=0, description="iterations of linear learning-rate warm-up")
     lr_final_factor: float = Field(0.05, gt=0, le=1, description="final / initial learning "
                                    "rate of the cosine decay")

@@ -13,7 +13,8 @@ from koopcli.observables.constant import Constant, ConstantLift
 from koopcli.observables.encoder import EncoderLift
 from koopcli.observables.identity import Identity, IdentityLift
 from koopcli.observables.polynomial import Polynomial, PolynomialLift
-from koopcli.observables.rbf import Rbf, RbfLift, StateScaling
+from koopcli.observables.rbf import Rbf, RbfLift
+from koopcli.observables.scaling import StateScaling
 
 DICTIONARIES: dict[str, type[Dictionary]] = {
     "identity": Identity,

@@ -12,7 +12,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 
 from koopcli.observables.base import Lift, Tree
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 
 Activation = Literal["relu", "tanh", "elu", "softplus", "silu", "linear"]
 
@@ -94,10 +94,7 @@ class EncoderLift(Lift):
         return h @ self.weights[-1].T + self.biases[-1]
 
     def to_arrays(self) -> Tree:
-        arrays: Tree = {
-            "norm_mean": np.asarray(self.scaling.mean, np.float64),
-            "norm_std": np.asarray(self.scaling.std, np.float64),
-        }
+        arrays = self.scaling.to_arrays("norm")
         for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             arrays[f"w{i}"] = w
             arrays[f"b{i}"] = b
@@ -117,10 +114,7 @@ class EncoderLift(Lift):
             weights=tuple(np.asarray(arrays[f"w{i}"], np.float64) for i in range(n)),
             biases=tuple(np.asarray(arrays[f"b{i}"], np.float64) for i in range(n)),
             activation=str(attrs["activation"]),
-            scaling=StateScaling(
-                mean=np.asarray(arrays["norm_mean"], np.float64),
-                std=np.asarray(arrays["norm_std"], np.float64),
-            ),
+            scaling=StateScaling.from_arrays(arrays, "norm"),
         )
         if list(enc.hidden_widths) != list(attrs["hidden_widths"]):
             raise ValueError(

@@ -10,7 +10,7 @@ import numpy as np
 from pydantic import Field
 
 from koopcli.observables.base import Dictionary, DictionaryConfig, Lift, Tree
-from koopcli.observables.rbf import StateScaling
+from koopcli.observables.scaling import StateScaling
 
 
 def monomial_exponents(n_state: int, min_degree: int, max_degree: int) -> np.ndarray:
@@ -58,19 +58,11 @@ class PolynomialLift(Lift):
         return out
 
     def to_arrays(self) -> Tree:
-        return {
-            "exponents": self.exponents,
-            "scale_mean": np.asarray(self.scaling.mean, np.float64),
-            "scale_std": np.asarray(self.scaling.std, np.float64),
-        }
+        return {"exponents": self.exponents, **self.scaling.to_arrays()}
 
     @classmethod
     def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> PolynomialLift:
-        scaling = StateScaling(
-            mean=np.asarray(arrays["scale_mean"], np.float64),
-            std=np.asarray(arrays["scale_std"], np.float64),
-        )
-        return cls(np.asarray(arrays["exponents"], np.int64), scaling)
+        return cls(np.asarray(arrays["exponents"], np.int64), StateScaling.from_arrays(arrays))
 
 
 class PolynomialConfig(DictionaryConfig):

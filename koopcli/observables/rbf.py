@@ -9,38 +9,16 @@ with contact"), ``uniform`` (drawn uniformly in the data box, pykoopman's defaul
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, field_validator
 
 from koopcli.observables.base import Dictionary, DictionaryConfig, Lift, Tree
+from koopcli.observables.scaling import StateScaling
 
 EpsRule = Literal["median", "nearest"]
 Placement = Literal["kmeans", "uniform", "contact"]
-
-
-@dataclass(frozen=True)
-class StateScaling:
-    """Affine standardisation ``s(x) = (x - mean) / std``; shapes (n_state,)."""
-
-    mean: np.ndarray
-    std: np.ndarray
-
-    @classmethod
-    def fit(cls, x: np.ndarray) -> StateScaling:
-        """Fit on samples ``x`` of shape (n_samples, n_state); constant states get std 1."""
-        mean = x.mean(axis=0)
-        std = x.std(axis=0)
-        std = np.where(std > 0, std, 1.0)
-        return cls(mean=mean, std=std)
-
-    def apply(self, x: np.ndarray) -> np.ndarray:
-        return (x - self.mean) / self.std
-
-    def invert(self, s: np.ndarray) -> np.ndarray:
-        return s * self.std + self.mean
 
 
 class RbfLift(Lift):
@@ -92,22 +70,15 @@ class RbfLift(Lift):
         return np.exp(d2, out=d2)
 
     def to_arrays(self) -> Tree:
-        return {
-            "centers": self.centers,
-            "scale_mean": np.asarray(self.scaling.mean, dtype=np.float64),
-            "scale_std": np.asarray(self.scaling.std, dtype=np.float64),
-        }
+        return {"centers": self.centers, **self.scaling.to_arrays()}
 
     def attrs(self) -> dict[str, Any]:
         return {"eps": self.eps, "n_rbf": self.n_rbf}
 
     @classmethod
     def from_arrays(cls, arrays: Tree, attrs: dict[str, Any]) -> RbfLift:
-        scaling = StateScaling(
-            mean=np.asarray(arrays["scale_mean"], np.float64),
-            std=np.asarray(arrays["scale_std"], np.float64),
-        )
-        return cls(np.asarray(arrays["centers"], np.float64), scaling, float(attrs["eps"]))
+        return cls(np.asarray(arrays["centers"], np.float64), StateScaling.from_arrays(arrays),
+                   float(attrs["eps"]))
 
 
 def _scaled_kmeans(s: np.ndarray, n_centers: int, seed: int, n_init: int) -> np.ndarray:

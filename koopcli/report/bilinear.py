@@ -5,13 +5,14 @@ against DMDc and between the best of each kind, all from ``metrics.json``."""
 from __future__ import annotations
 
 from koopcli.metrics_schema import TO_END, Metrics, Relifted
-from koopcli.models import MODELS, bilinear_name
+from koopcli.models import MODELS, bilinear_name, yardstick
 from koopcli.report.document import Document
 from koopcli.report.measured import interval_cell
 from koopcli.report.summary import difference_cells
 
-DMD = "dmd"
-"""The linear yardstick on [x, 1] that every lifted model with inputs is held against."""
+DMD = yardstick("linear")
+"""The linear yardstick on [x, 1] (``dmd``) that every lifted model with inputs is held
+against."""
 
 
 def bilinear_pairs(names: list[str]) -> list[tuple[str, str]]:
@@ -46,8 +47,8 @@ def bilinear_lines(summary: Metrics) -> list[str]:
     lines = []
     if best_bl is not None and DMD in summary.models:
         diff, verdict = difference_cells(records, best_bl, DMD)
-        lines.append(f"{summary.entry}: the best bilinear model {best_bl} against DMDc (dmd): "
-                     f"{best_bl} - dmd = {diff}; {verdict}.")
+        lines.append(f"{summary.entry}: the best bilinear model {best_bl} against DMDc ({DMD}): "
+                     f"{best_bl} - {DMD} = {diff}; {verdict}.")
     if best_bl is not None and best_lin is not None:
         diff, verdict = difference_cells(records, best_bl, best_lin)
         lines.append(f"{summary.entry}: the best bilinear model {best_bl} against the best "
@@ -64,11 +65,12 @@ def bilinear_rows(summary: Metrics) -> tuple[list[str], list[list[object]]]:
             _relift_cell(summary.relifted.get(base)),
             bl, interval_cell(summary.models[bl].pose_nrmse[TO_END]),
             *difference_cells(records, bl, base),
-            *(difference_cells(records, bl, DMD) if DMD in summary.models and bl != f"{DMD}_bl"
+            *(difference_cells(records, bl, DMD) if DMD in summary.models
+              and bl != bilinear_name(DMD)
               else ("", "")),
         ])
     header = ["linear B", "from rest to end", "re-lifted (diagnostic)", "bilinear",
-              "from rest to end", "bilinear - linear B", "verdict", "bilinear - dmd",
+              "from rest to end", "bilinear - linear B", "verdict", f"bilinear - {DMD}",
               "verdict"]
     return header, rows
 

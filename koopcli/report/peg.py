@@ -9,16 +9,16 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from koopcli.metrics_schema import TaskOutcomes
-from koopcli.models import MODELS
+from koopcli.models import MODELS, yardstick
 from koopcli.report import figures as figs
 from koopcli.report.context import SystemContext
 from koopcli.report.document import Document
 from koopcli.systems.peg.geometry import PegGeometry, chamfer_outline
 
 MM = 1e3
-OUTCOME_REFERENCE = "knn"
-"""The yardstick whose outcome accuracy is the reference: the lookup table of the nearest
-training drops, which reads outcomes off real drops."""
+OUTCOME_REFERENCE = yardstick("lookup_initial")
+"""The yardstick whose outcome accuracy is the reference (``knn``): the lookup table of the
+nearest training drops, which reads outcomes off real drops."""
 MAX_CENTRES_DRAWN = 300
 """RBF sets with more centres than this are left out of the centres figure (they hide the
 samples); the caption says which."""

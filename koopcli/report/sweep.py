@@ -1,6 +1,6 @@
 """The sweep figure (error vs lifted dimension) and the report's "Sweeps" section.
 
-Both take a :class:`koopcli.sweep.Summary` (``data/sweeps/<name>/summary.json``).
+Both take a :class:`koopcli.sweep_model.Summary` (``data/sweeps/<name>/summary.json``).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from koopcli.report import figures as figs  # noqa: E402
 from koopcli.report.document import Document  # noqa: E402
 
 if TYPE_CHECKING:
-    from koopcli.sweep import Row, Summary
+    from koopcli.sweep_model import Row, Summary
 
 
 def _key(value: Any) -> str:

@@ -277,12 +277,12 @@ def _measured_batch(params: Params, entry: str, true: np.ndarray, u: np.ndarray 
 
 
 def _measured_errors(members: list[Any], batch: ms.MeasuredBatch, std: np.ndarray,
-                     pose_idx: list[int], scale: np.ndarray, path: Path, entry: str,
-                     model: str
+                     pose_idx: list[int], shown_idx: list[int], scale: np.ndarray, path: Path,
+                     entry: str, model: str
                      ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], float]:
-    """Per-drop measured-state errors of every member by horizon key (pose nRMSE, and each
-    pose state's RMS in display units, (n_members, n_drops, n_pose)), and the wall time per
-    (start, step) of the rollouts."""
+    """Per-drop measured-state errors of every member by horizon key (pose nRMSE, and the RMS
+    of each state shown in physical units, ``shown_idx``, in display units, (n_members,
+    n_drops, n_shown)), and the wall time per (start, step) of the rollouts."""
     started = time.perf_counter()
     try:
         pred = ms.rollouts(members, batch)
@@ -291,7 +291,7 @@ def _measured_errors(members: list[Any], batch: ms.MeasuredBatch, std: np.ndarra
                         f"(`koop train --system {entry} --model {model}`)") from None
     seconds = (time.perf_counter() - started) / max(batch.n_pairs * batch.n_steps, 1)
     return (ms.score(pred, batch, std, pose_idx),
-            ms.score_pose_error(pred, batch, pose_idx, scale), seconds)
+            ms.score_pose_error(pred, batch, shown_idx, scale), seconds)
 
 
 def state_intervals(errors: dict[str, np.ndarray], states: list[str], confidence: float,
@@ -378,10 +378,13 @@ def run(
     train = data.train.strided(stride)
     in_window = np.arange(train.x.shape[1])[None, :] < train.length()[:, None]
     std = StateScaling.fit(train.x[in_window]).std
-    pose = list(sim.reported_pose())
+    pose_idx = [p.index for p in sim.reported_pose()]  # the headline (normalised) error
+    # the states whose error is also given in physical units: the pose, and any states the
+    # system adds (the block's velocity)
+    pose = list(sim.reported_states())
     names = list(data.attrs["state_names"])
-    pose_idx = [p.index for p in pose]
-    pose_names = [names[j] for j in pose_idx]
+    shown_idx = [p.index for p in pose]
+    pose_names = [names[j] for j in shown_idx]
     scale = np.array([p.scale for p in pose])
     dt_model = float(data.attrs["dt"]) * stride
     phases_true = sim.phase_masks(
@@ -417,7 +420,7 @@ def run(
                             f"(`koop train --system {entry} --model {model}`)") from None
         rollout_seconds[model] = (time.perf_counter() - started) / max(n_steps, 1)
         merr, mpose, measured_seconds[model] = _measured_errors(
-            loaded.members, batch, std, pose_idx, scale, path, entry, model)
+            loaded.members, batch, std, pose_idx, shown_idx, scale, path, entry, model)
         for key, value in merr.items():
             measured_errors[key][model] = value
             measured_pose[key][model] = mpose[key]
@@ -426,7 +429,7 @@ def run(
             scaled = diff / std
             full_nerr = np.sqrt(np.mean(scaled * scaled, axis=-1))
             pose_nerr = np.sqrt(np.mean(scaled[..., pose_idx] ** 2, axis=-1))
-            pose_err = np.abs(diff[..., pose_idx]) * scale
+            pose_err = np.abs(diff[..., shown_idx]) * scale
         spec = MODELS[model]
         info: dict[str, Any] = {
             "role": spec.role,

@@ -23,7 +23,7 @@ from koopcli.errors import ArtefactError, KoopError
 from koopcli.io import artefacts as a
 from koopcli.io.store import write_file_atomic
 from koopcli.metrics_schema import TO_END, Interval, Metrics, load_metrics
-from koopcli.models import MODELS
+from koopcli.models import MODELS, yardstick
 from koopcli.params import Params, dump
 from koopcli.report import (
     DEFAULT_WINDOW,
@@ -238,14 +238,15 @@ def _phases(doc: Document, ctx: SystemContext) -> None:
     doc.heading("Error by phase (full state, normalised)", 3)
     doc.table(["model", *names], [[m, *(_fmt(v.get(p)) for p in names)]
                                   for m, v in phases.items()])
-    if "free_flight" in names and "freeze" in phases:
-        ref = phases["freeze"].get("free_flight")
+    hold = yardstick("hold")  # the state held (x_t = x_0)
+    if "free_flight" in names and hold in phases:
+        ref = phases[hold].get("free_flight")
         worse = [m for m, v in phases.items() if MODELS[m].role == "koopman"
                  and ref is not None and (v.get("free_flight") or np.inf) >= ref]
         doc.paragraph(
-            "Over free-flight samples every Koopman model is below freeze at x0."
+            f"Over free-flight samples every Koopman model is below {hold} at x0."
             if not worse else
-            f"Over free-flight samples these Koopman models are not below freeze at x0 "
+            f"Over free-flight samples these Koopman models are not below {hold} at x0 "
             f"({_fmt(ref)}): {', '.join(worse)}."
         )
 

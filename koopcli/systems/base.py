@@ -151,6 +151,15 @@ class System(ABC):
             ReportedState(j, unit, 1.0) for j, unit in enumerate(self.state_units)
         )
 
+    also_reported: ClassVar[tuple[ReportedState, ...]] = ()
+    """States whose error the report also gives in physical units, beside the pose's (not
+    part of the headline normalised error): the block's velocity."""
+
+    def reported_states(self) -> tuple[ReportedState, ...]:
+        """The states given in physical units: :meth:`reported_pose`, then
+        :attr:`also_reported`."""
+        return (*self.reported_pose(), *self.also_reported)
+
     def attrs(self) -> dict[str, Any]:
         """Extra JSON-plain attributes stored with the trajectories (geometry etc.)."""
         return {}

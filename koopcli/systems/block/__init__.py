@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
@@ -50,9 +50,18 @@ class BlockConfig(SimulationConfig):
     velocity_range: tuple[float, float] = Field(
         (-2.0, 2.0), description="initial xdot drawn uniformly in [low, high], m/s"
     )
-    method: Literal["LSODA", "Radau", "BDF"] = Field(
+    integrator: Literal["LSODA", "Radau", "BDF"] = Field(
         "LSODA", description="stiff-capable scipy integrator (analytic Jacobian supplied)"
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed(cls, data: Any) -> Any:
+        # the key was `method` until issue 33 gave the block and the peg one name
+        if isinstance(data, dict) and "method" in data:
+            raise ValueError("unknown key 'method'; did you mean 'integrator'? (renamed, as "
+                             "the peg calls it)")
+        return data
 
     @model_validator(mode="after")
     def _check(self) -> BlockConfig:
@@ -139,6 +148,8 @@ class SlidingBlock(System):
     state_units: ClassVar[tuple[str, ...]] = ("m", "m/s")
     Config: ClassVar[type[SimulationConfig]] = BlockConfig
     pose: ClassVar[tuple[ReportedState, ...]] = (ReportedState(0, "mm", 1e3),)
+    also_reported: ClassVar[tuple[ReportedState, ...]] = (ReportedState(1, "m/s", 1.0),)
+    """The velocity's error in m/s beside the position's (the report's answers table)."""
     input_names: ClassVar[tuple[str, ...]] = ("u",)
     input_units: ClassVar[tuple[str, ...]] = ("N",)
     config: BlockConfig
@@ -197,7 +208,7 @@ class SlidingBlock(System):
             fun,
             (float(t[0]), float(t[-1])),
             state0,
-            method=self.config.method,
+            method=self.config.integrator,
             t_eval=t,
             jac=self.jacobian,
             rtol=self.config.rtol,
@@ -220,7 +231,7 @@ class SlidingBlock(System):
             except RuntimeError as err:
                 raise SimulationError(
                     f"simulate.block: trajectory {i} from {state0.tolist()} failed "
-                    f"({err}); try another simulate.block.method or a looser rtol"
+                    f"({err}); try another simulate.block.integrator or a looser rtol"
                 ) from None
             if progress is not None:
                 progress(1)
@@ -261,7 +272,8 @@ class SlidingBlock(System):
                 except RuntimeError as err:
                     raise SimulationError(
                         f"block with input: trajectory {i} failed on [{t[a]:.3f}, {t[b]:.3f}] s "
-                        f"under u={u[i, a]:.3f} N ({err}); try another method or a looser rtol"
+                        f"under u={u[i, a]:.3f} N ({err}); try another integrator or a looser "
+                        "rtol"
                     ) from None
                 # The first segment keeps the integrator's own first sample (LSODA's t_eval
                 # interpolation can differ from x0 by an ulp): what simulate() returns.

@@ -2,7 +2,7 @@
 
 :class:`Trainer` owns everything an epoch boundary needs to resume bit-for-bit
 (:class:`TrainState`, the optimiser, scheduler and generator states), which
-:meth:`Trainer.payload` hands to :mod:`deep_checkpoint`.
+:meth:`Trainer.payload` hands to :mod:`.checkpoint`.
 """
 
 from __future__ import annotations
@@ -18,11 +18,11 @@ import torch
 from torch import nn
 
 from koopcli.errors import TrainingDivergedError
-from koopcli.models.deep_checkpoint import CHECKPOINT_FORMAT
-from koopcli.models.deep_config import DeepKoopmanConfig
-from koopcli.models.deep_loss import LossWeights, multistep_loss, persistence_loss
-from koopcli.models.deep_net import DeepKoopmanNet
-from koopcli.models.deep_source import WindowSource
+from koopcli.models.deep.checkpoint import CHECKPOINT_FORMAT
+from koopcli.models.deep.config import DeepKoopmanConfig
+from koopcli.models.deep.loss import LossWeights, multistep_loss, persistence_loss
+from koopcli.models.deep.net import DeepKoopmanNet
+from koopcli.models.deep.source import WindowSource
 from koopcli.models.spectral import clip_spectral_radius, spectral_radius
 
 HISTORY_COLUMNS = (
@@ -89,7 +89,7 @@ def _divergence_message(
 class Trainer:
     """One fit's optimiser, its train / validation windows, and the epoch loop of eq. (4).
 
-    The windows come from :class:`~koopcli.models.deep_source.WindowSource` objects (whole
+    The windows come from :class:`~koopcli.models.deep.source.WindowSource` objects (whole
     tensors on the device, or read chunk by chunk); the validation windows are gathered
     once.
     """

@@ -2,7 +2,7 @@
 
 Training runs in scaled coordinates ``z_s = [x / std, 1, g((x - mean) / std), RBF(x)]``
 (``mean``/``std`` from the training split); ``spectral.scaled_to_state_units`` maps the
-learned ``K`` back to state units at export (:mod:`deep_export`).
+learned ``K`` back to state units at export (:mod:`.export`).
 """
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from koopcli.observables.rbf import RbfLift, StateScaling
+from koopcli.observables.rbf import RbfLift
+from koopcli.observables.scaling import StateScaling
 
 TORCH_ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU,

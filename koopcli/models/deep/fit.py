@@ -1,31 +1,30 @@
 """Training of the deep Koopman models (torch): the fit that ``Dkn`` / ``Combined`` call.
 
 Imported lazily by ``Dkn.fit`` / ``Combined.fit`` only, so loading or evaluating a
-fitted model never imports torch. One module per job: the net (:mod:`deep_net`), the
-eq. (4) loss (:mod:`deep_loss`), the window sampler (:mod:`deep_windows`), the epoch
-loop (:mod:`deep_trainer`), checkpoints (:mod:`deep_checkpoint`) and the export to
-numpy (:mod:`deep_export`); this module splits the data, runs them and reports.
+fitted model never imports torch. One module per job: the net (:mod:`.net`), the eq. (4)
+loss (:mod:`.loss`), the window sampler (:mod:`.windows`), the epoch loop
+(:mod:`.trainer`), checkpoints (:mod:`.checkpoint`) and the export to numpy
+(:mod:`.export`); this module splits the data, runs them and reports.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
 
 import numpy as np
 import torch
 
 from koopcli.errors import ParamsError
 from koopcli.models.base import FitContext, FitResult, LinearKoopman
-from koopcli.models.deep_checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
-from koopcli.models.deep_config import DeepKoopmanConfig
-from koopcli.models.deep_export import export_model
-from koopcli.models.deep_loss import LossWeights
-from koopcli.models.deep_net import DeepKoopmanNet
-from koopcli.models.deep_source import Layout, Trajectories, split_data
-from koopcli.models.deep_trainer import Trainer
+from koopcli.models.deep.checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
+from koopcli.models.deep.config import DeepKoopmanConfig
+from koopcli.models.deep.export import export_model
+from koopcli.models.deep.loss import LossWeights
+from koopcli.models.deep.net import DeepKoopmanNet
+from koopcli.models.deep.settings import torch_settings
+from koopcli.models.deep.source import Layout, Trajectories, split_data
+from koopcli.models.deep.trainer import Trainer
 from koopcli.models.linear_fit import TrainingData
 
 _PROGRESS_KEYS = (
@@ -38,30 +37,6 @@ _PROGRESS_KEYS = (
     "val_refit_nrmse",
     "spectral_radius",
 )
-
-
-@contextlib.contextmanager
-def _torch_settings(device: str) -> Iterator[None]:
-    """Use every CPU core for a CPU fit, deterministic kernels on an accelerator; restore.
-
-    On the CPU the fit's kernels (dense products, element-wise maps, reductions) are
-    deterministic for a fixed thread count already, and ``use_deterministic_algorithms``
-    would import torch's compiler stack (about 2 s a stage on 2 cores) for nothing.
-    """
-    threads = torch.get_num_threads()
-    on_cpu = device == "cpu"
-    det = torch.are_deterministic_algorithms_enabled()
-    det_warn = torch.is_deterministic_algorithms_warn_only_enabled()
-    try:
-        if on_cpu:
-            torch.set_num_threads(max(1, len(os.sched_getaffinity(0))))
-        else:
-            torch.use_deterministic_algorithms(True, warn_only=True)
-        yield
-    finally:
-        torch.set_num_threads(threads)
-        if not on_cpu:
-            torch.use_deterministic_algorithms(det, warn_only=det_warn)
 
 
 def _split(n_traj: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -142,7 +117,7 @@ def fit_deep_koopman(
     }
     ckpt = checkpoint_path(context.workdir, family) if context.workdir is not None else None
 
-    with _torch_settings(context.device):
+    with torch_settings(context.device):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(context.seed)
             net = DeepKoopmanNet(

@@ -19,11 +19,12 @@ import numpy as np
 import torch
 
 from koopcli.models.base import ChunkedTrainingSet, TrainingSet
-from koopcli.models.deep_loss import nrmse_value, rollout_nrmse, rollout_sq_error
-from koopcli.models.deep_net import DeepKoopmanNet
-from koopcli.models.deep_windows import WindowSampler
+from koopcli.models.deep.loss import nrmse_value, rollout_nrmse, rollout_sq_error
+from koopcli.models.deep.net import DeepKoopmanNet
+from koopcli.models.deep.windows import WindowSampler
 from koopcli.models.linear_fit import TrainingData
-from koopcli.observables.rbf import RbfLift, StateScaling
+from koopcli.observables.rbf import RbfLift
+from koopcli.observables.scaling import StateScaling
 
 Trajectories = tuple[np.ndarray, np.ndarray | None, np.ndarray]
 """States (n, n_steps, n_state), inputs (n, n_steps - 1, n_input) or ``None``, lengths (n,)."""

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from koopcli.models.deep_net import DeepKoopmanNet
+from koopcli.models.deep.net import DeepKoopmanNet
 
 
 @dataclass(frozen=True)

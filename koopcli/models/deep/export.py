@@ -11,8 +11,8 @@ import numpy as np
 from torch import nn
 
 from koopcli.models.base import LinearKoopman, state_output_map
-from koopcli.models.deep_config import DeepKoopmanConfig
-from koopcli.models.deep_net import DeepKoopmanNet
+from koopcli.models.deep.config import DeepKoopmanConfig
+from koopcli.models.deep.net import DeepKoopmanNet
 from koopcli.models.linear_fit import TrainingData, accumulate_gram, solve_koopman
 from koopcli.models.spectral import (
     clip_spectral_radius,
@@ -22,7 +22,8 @@ from koopcli.models.spectral import (
 )
 from koopcli.observables import state_lift
 from koopcli.observables.encoder import EncoderLift
-from koopcli.observables.rbf import RbfLift, StateScaling
+from koopcli.observables.rbf import RbfLift
+from koopcli.observables.scaling import StateScaling
 
 
 def numpy_encoder(net: DeepKoopmanNet, activation: str, scaling: StateScaling) -> EncoderLift:

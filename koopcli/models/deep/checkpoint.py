@@ -1,20 +1,19 @@
 """Per-epoch checkpoints of a deep fit: written atomically, read only if they match.
 
-A checkpoint is written to a uniquely named temporary file beside it and moved into
-place with ``os.replace``, so a crash, a full disk or a concurrent run never leaves a
-torn checkpoint under the real name, and two runs never write the same temporary file.
+A checkpoint is written as every output is (:func:`koopcli.atomic.staged`): under its lock,
+into a uniquely named temporary file beside it that is moved into place when complete, so
+a crash, a full disk or a concurrent run never leaves a torn checkpoint under the real
+name, and two runs never write the same temporary file.
 """
 
 from __future__ import annotations
 
-import errno
-import os
-import uuid
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from koopcli.atomic import staged
 from koopcli.errors import ArtefactError
 
 CHECKPOINT_FORMAT = 1
@@ -31,24 +30,14 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
     Raises
     ------
     ArtefactError
-        The write failed (e.g. the disk is full); the temporary file is removed.
+        The write failed (e.g. the disk is full), or another process is writing the same
+        checkpoint; the temporary file is removed.
     """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex}")
     try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        reason = exc.strerror or str(exc)
-        advice = "free disk space and rerun" if exc.errno == errno.ENOSPC else "rerun"
-        raise ArtefactError(
-            f"could not write the training checkpoint {path}: {reason}; {advice}"
-        ) from None
+        with staged(path) as stage:
+            torch.save(payload, stage.tmp)
     except RuntimeError as exc:
         # torch's zip writer reports a failed write (a full disk) as a RuntimeError
-        tmp.unlink(missing_ok=True)
         if "writ" not in str(exc).lower():
             raise
         raise ArtefactError(
