@@ -14,6 +14,7 @@ stages:
       - koopcli
     params:
       - systems              # one family per study entry (its system's code)
+      - control              # and per control block (its entry's system)
     outs:
       - data/code
 
@@ -129,15 +130,15 @@ stages:
         - data/${key}/curves:
             cache: false
 
-  control:                   # Koopman MPC through contact: the block's tracking, the peg's insertion
-    foreach: ${control}      # one per control entry (its task picks the block's or the peg's)
+  control:                   # closed loop through contact: the block's tracking, the peg's insertions
+    foreach: ${control}      # one per control block, on the study entry it names (item.entry)
     do:
-      cmd: koop control --system ${key}
+      cmd: koop control --control ${key}
       deps:
         - data/code/control-${key}.json
         - data/params/control-${key}.json
-        - data/${key}/trajectories.zarr
-        - data/${key}/models     # the Koopman models control.<entry>.models plans with
+        - data/${item.entry}/trajectories.zarr
+        - data/${item.entry}/models   # the Koopman models control.<name>.models plans with
       outs:
         - data/${key}/control
       metrics:

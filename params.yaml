@@ -122,11 +122,10 @@ train:                       # only what the study sets: a model without a block
   block:
     stride: 1                # model step = stride * simulate.block.dt
     poly: {degree: 5}
-    dkn:                     # the paper's 1000-observable block DKN
-      n_observables: 1000
-      windows_per_epoch: 2048
+    dkn:                     # 250 learned observables, as the peg's (the paper's text says
+      n_observables: 250     # 1000, its Fig. 10b 50; 1000 cost 80 s of the 30-minute budget
+      windows_per_epoch: 2048  # and a 1003-wide modal fit, for 0.054 against rbf's 0.025)
       max_epochs: 30         # a cap: early stopping (patience 5) on the refitted model ends it
-      monitor_trajectories: 40   # the per-epoch refit at 1003 observables: ~19,000 pairs
     combined:                # 200 learned observables (Table I) + the RBF set, gamma_rbf 0.1
       windows_per_epoch: 4096
       max_epochs: 40
@@ -167,6 +166,19 @@ control:                     # closed-loop control stages by name, each on the e
     # n_lift 84, 5.6 ms at 257: rbf_bl, 45/50 when tried, is left out for the 30-min budget)
     models: [rbf, rbf_large, rbf_uniform, poly, combined, dkn, rbf_ms, poly_ms, dmd, dmd_bl,
              poly_bl]
+  peg_u_contact:             # the insertion decided in contact (docs/control.md): starts on the
+    entry: peg_u             # upper chamfer, tilted 2-3 deg, success only upright (|tilt| <= 1 deg)
+    task: peg_contact        # at 8 mm; `koop params control.peg_u_contact` lists every setting
+    n_tasks: 100             # Wilson half-widths under 10 points
+    start_fraction: [0.5, 0.9]   # C (0) to A (1): a passive slide from the upper half pivots
+    tilt_min_deg: 2.0
+    tilt_max_deg: 3.0        # the training drops' +-3 deg
+    tilt_tol_deg: 1.0
+    q: [1.0e+6, 1.0e+4, 1.0e+4, 10.0, 10.0, 0.1]   # the tilt weighs 10x the in-flight task's
+    # every Koopman MPC of the study on peg_u, the modal multi-step fits included; the
+    # bilinear rbf_bl and combined_bl (5-7 ms a step) are left out for the 30-min budget
+    models: [rbf, rbf_large, rbf_uniform, poly, combined, dkn, rbf_ms, rbf_large_ms, poly_ms,
+             dkn_ms, combined_ms, dmd, dmd_bl, poly_bl, dkn_bl]
 
 evaluate:
   confidence: 0.95           # Student-t and bootstrap intervals over validation drops

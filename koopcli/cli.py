@@ -153,7 +153,7 @@ def _writing(*outputs: Path) -> Any:
 
 
 def _load(params: Path, entry: str | None = None, model: str | None = None,
-          stage: str | None = None) -> Any:
+          stage: str | None = None, control: str | None = None) -> Any:
     """The params file, validated; ``stage``: only as far as that stage kind reads it, and
     handed back as the view of its declared keys (``koopcli.stages.contract``)."""
     from koopcli.errors import ParamsError, did_you_mean
@@ -166,7 +166,7 @@ def _load(params: Path, entry: str | None = None, model: str | None = None,
         from koopcli.stages import contract
 
         declared = contract.declaration(stage)
-        p = contract.validate(declared, params, entry, model)
+        p = contract.validate(declared, params, entry, model, control)
     if entry is not None and entry not in p.systems:
         raise ParamsError(f"--system: {entry!r} is not a study entry; choose one of "
                           f"{sorted(p.systems)}{did_you_mean(entry, p.systems)}")
@@ -174,7 +174,8 @@ def _load(params: Path, entry: str | None = None, model: str | None = None,
     if model is not None and model not in known:
         raise ParamsError(f"--model: {model!r} is not in the study; choose one of "
                           f"{list(known)}{did_you_mean(model, known)}")
-    return p if stage is None else contract.scope(p, declared, declared.where, entry, model)
+    return p if stage is None else contract.scope(p, declared, declared.where, entry, model,
+                                                  control)
 
 
 @app.command()
@@ -454,24 +455,48 @@ def sweep_report(
 @app.command()
 @user_errors
 def control(
-    system: SystemOpt = "block_u",
+    control: Annotated[str | None, typer.Option(
+        "--control", "-c",
+        help="control block (a key of `control` in params.yaml, naming the entry it runs "
+        "on)")] = None,
+    system: Annotated[str | None, typer.Option(
+        "--system", "-s", help="the control block named after this study entry (as "
+        "--control)")] = None,
     params: ParamsOpt = Path("params.yaml"),
     data_dir: DataOpt = Path("data"),
     out_dir: PathOpt = None,
     metrics: PathOpt = None,
 ) -> None:
-    """Koopman MPC on the entry's trained models vs PID and NMPC in closed loop ->
-    data/<entry>/control/, control_metrics.json."""
+    """Every controller of a control block's task in closed loop on its entry's true system
+    (Koopman MPC on the trained models, the task's feedback and ceiling) ->
+    data/<control>/control/, control_metrics.json."""
+    from koopcli.errors import ParamsError, did_you_mean
     from koopcli.io import artefacts as a
+    from koopcli.params import load_raw
+    from koopcli.stages import contract
     from koopcli.stages import control as stage
 
-    p = _load(params, system, stage="control")
-    p.control(system)
-    out_dir = out_dir or stage.control_dir(data_dir, system)
-    metrics = metrics or stage.control_metrics_path(data_dir, system)
+    if control is not None and system is not None and control != system:
+        raise ParamsError(f"--control {control} and --system {system}: name one control "
+                          "block")
+    name = control or system
+    raw = load_raw(params)
+    blocks = raw.get("control") if isinstance(raw, dict) else None
+    blocks = blocks if isinstance(blocks, dict) else {}
+    if name is None or name not in blocks:
+        option = "--system" if control is None and system is not None else "--control"
+        what = "name a control block" if name is None else f"{name!r} is not a control block"
+        choices = sorted(blocks) or f"none ({params} has no control section)"
+        guess = "" if name is None else did_you_mean(name, blocks)
+        raise ParamsError(f"{option}: {what}; choose one of {choices}{guess}")
+    entry = contract.control_entry(raw, name)
+    p = _load(params, entry, stage="control", control=name)
+    p.control(name)
+    out_dir = out_dir or stage.control_dir(data_dir, name)
+    metrics = metrics or stage.control_metrics_path(data_dir, name)
     with _writing(out_dir, metrics):
-        s = stage.run(p, system, data_dir, out_dir, metrics,
-                      a.timing_path(data_dir, system, "control"))
+        s = stage.run(p, name, data_dir, out_dir, metrics,
+                      a.timing_path(data_dir, name, "control"))
     rows = s["results"].headline(s["solve_times"])  # the task's own headline metric
     print(f"wrote {out_dir}, {metrics}: " + "; ".join(rows))
 

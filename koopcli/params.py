@@ -121,8 +121,9 @@ class TopLevel(_Strict):
     report: ReportConfig = Field(default_factory=ReportConfig, description="the study report")
     control: dict[str, dict[str, Any]] = Field(
         default_factory=dict,
-        description="closed-loop control stage per entry whose system takes an input "
-        "(its ``task`` picks one of the control tasks its system provides)",
+        description="closed-loop control stages by name, each on the study entry its "
+        "``entry`` names (an entry whose system takes an input; its ``task`` picks one of "
+        "the control tasks that system provides; outputs under data/<name>/)",
     )
 
     def study_models(self) -> tuple[str, ...]:
@@ -155,9 +156,12 @@ class Params:
     train: dict[str, dict[str, Any]]
     strides: dict[str, int]
     controls: dict[str, Any] = field(default_factory=dict)
-    """``control.<entry>`` validated by its task's ``Config`` (where parsed)."""
+    """``control.<name>`` validated by its task's ``Config`` (where parsed), ``entry``
+    popped."""
     raw: Any = field(default=None, compare=False, repr=False)
     """The params file as YAML loaded it (what the DVC slices are taken from)."""
+    control_entries: dict[str, str] = field(default_factory=dict)
+    """``control.<name>.entry``: the study entry each control block runs on (every block)."""
 
     @property
     def seed(self) -> int:
@@ -209,11 +213,14 @@ class Params:
     def stride(self, entry: str) -> int:
         return self.strides[_entry(self, entry)]
 
-    def control(self, entry: str) -> Any:
-        if _entry(self, entry) not in self.top.control:
-            raise ParamsError(f"control.{entry}: missing; add `control: {{{entry}: {{}}}}` "
-                              "to the params file to take the defaults")
-        return self.controls[entry]
+    def control(self, name: str) -> Any:
+        """The task params of control block ``name`` (``control.<name>``, ``entry`` left
+        out)."""
+        return self.controls[_control(self, name)]
+
+    def control_entry(self, name: str) -> str:
+        """The study entry control block ``name`` runs on (``control.<name>.entry``)."""
+        return self.control_entries[_control(self, name)]
 
     def dump(self) -> dict[str, Any]:
         return self.top.model_dump(mode="json")
@@ -236,7 +243,8 @@ class Params:
                       for e, models in self.train.items()},
             "evaluate": settings(self.top.evaluate),
             "report": settings(self.top.report),
-            "control": {e: settings(c) for e, c in self.controls.items()},
+            "control": {n: {"entry": self.control_entries[n], **settings(c)}
+                        for n, c in self.controls.items()},
         }
 
     def descriptions(self) -> Doc:
@@ -252,6 +260,17 @@ def _entry(params: Params, entry: str) -> str:
             f"{sorted(params.systems)}{did_you_mean(entry, params.systems)}"
         )
     return entry
+
+
+def _control(params: Params, name: str) -> str:
+    if name not in params.top.control:
+        blocks = sorted(params.top.control)
+        entry = name if name in params.top.systems else None
+        hint = (f"; add `control: {{{name}: {{entry: {entry}}}}}` to the params file to "
+                "take the defaults" if entry is not None else "")
+        raise ParamsError(f"control.{name}: missing; the control blocks are "
+                          f"{blocks or 'none'}{did_you_mean(name, blocks)}{hint}")
+    return name
 
 
 def settings(model: BaseModel) -> dict[str, Any]:
@@ -361,9 +380,13 @@ class ScopedParams:
         self._need(f"train.{entry}.stride")
         return self._params.stride(entry)
 
-    def control(self, entry: str) -> Any:
-        self._need(f"control.{entry}")
-        return self._params.control(entry)
+    def control(self, name: str) -> Any:
+        self._need(f"control.{name}")
+        return self._params.control(name)
+
+    def control_entry(self, name: str) -> str:
+        self._need(f"control.{name}.entry")
+        return self._params.control_entry(name)
 
     @property
     def top(self) -> _ScopedTop:
@@ -666,30 +689,31 @@ def parse_params(raw: Any, source: str = "params.yaml", keys: Collection[str] | 
                           f"entry ({', '.join(top.entry_models(entry))}) nor 'stride'"
                           f"{did_you_mean(key, (*top.entry_models(entry), 'stride'))}")
     controls: dict[str, Any] = {}
-    for entry, block in top.control.items():
-        module = top.systems.get(entry)
-        if module is None:
-            errors.append(f"{source}: control.{entry}: {entry!r} is not in systems"
-                          f"{did_you_mean(entry, top.systems)}")
+    control_entries: dict[str, str] = {}
+    for name, block in top.control.items():
+        entry = _control_entry(source, name, block, top, errors)
+        if entry is None:
             continue
-        if not _reaches(keys, f"control.{entry}"):
+        control_entries[name] = entry
+        if not _reaches(keys, f"control.{name}"):
             continue
-        from koopcli.control.config import task_name  # only the entry's task is imported
+        from koopcli.control.config import task_name  # only the block's task is imported
         from koopcli.systems import TASKS
 
+        rest = {k: v for k, v in block.items() if k != "entry"}
         try:
-            task = task_name(block, module)
+            task = task_name(rest, top.systems[entry])
         except ValueError as exc:
-            errors.append(f"{source}: control.{entry}: {exc}")
+            errors.append(f"{source}: control.{name}: {exc}")
             continue
         config_cls = TASKS[task].Config
         try:
-            controls[entry] = config_cls.model_validate({**block, "task": task})
+            controls[name] = config_cls.model_validate({**rest, "task": task})
         except ValidationError as exc:
-            errors += _lines(source, f"control.{entry}", exc, config_cls)
+            errors += _lines(source, f"control.{name}", exc, config_cls)
             continue
         if getattr(simulate.get(entry), "excitation", None) is None and entry in simulate:
-            errors.append(f"{source}: control.{entry}: simulate.{entry} records no inputs; "
+            errors.append(f"{source}: control.{name}: simulate.{entry} records no inputs; "
                           f"add simulate.{entry}.excitation so its models learn a B")
     for section_name in ("simulate", "train", "cluster_rbf"):
         for entry in getattr(top, section_name):
@@ -698,7 +722,35 @@ def parse_params(raw: Any, source: str = "params.yaml", keys: Collection[str] | 
                               f"{did_you_mean(entry, top.systems)}")
     if errors:
         raise ParamsError("\n".join(errors))
-    return Params(top, simulate, rbf_sets, train, strides, controls, raw)
+    return Params(top, simulate, rbf_sets, train, strides, controls, raw, control_entries)
+
+
+def _control_entry(source: str, name: str, block: Any, top: TopLevel, errors: list[str]
+                   ) -> str | None:
+    """The study entry of ``control.<name>`` (its ``entry`` key), or ``None`` with the
+    reason appended to ``errors``: the key is required and names an entry of ``systems``;
+    a block named after a study entry runs on that entry (its outputs share the entry's
+    folder, data/<name>/)."""
+    where = f"{source}: control.{name}"
+    if not isinstance(block, dict):
+        errors.append(f"{where}: expected a mapping with at least `entry: <study entry>`")
+        return None
+    entry = block.get("entry")
+    if entry is None:
+        guess = name if name in top.systems else "<study entry>"
+        errors.append(f"{where}.entry: missing; name the study entry the control runs on "
+                      f"(`entry: {guess}`; one of {sorted(top.systems)})")
+        return None
+    if not isinstance(entry, str) or entry not in top.systems:
+        errors.append(f"{where}.entry: {entry!r} is not in systems"
+                      f"{did_you_mean(str(entry), top.systems)}")
+        return None
+    if name in top.systems and name != entry:
+        errors.append(f"{where}.entry: {entry!r}, but {name!r} is itself a study entry: a "
+                      f"control block named after an entry runs on that entry (its outputs "
+                      f"go to data/{name}/); rename the block")
+        return None
+    return entry
 
 
 def load_params(path: str | Path = "params.yaml", keys: Collection[str] | None = None
@@ -856,10 +908,13 @@ def describe(params: Params) -> Doc:
     root.children["evaluate"] = _model_doc(top.evaluate)
     root.children["report"] = _model_doc(top.report)
     control = root.children["control"] = Doc(_field_doc("control"))
-    for entry, config in params.controls.items():
-        control.children[entry] = _model_doc(config, *names.get(entry, ((), ())))
-        control.children[entry].description = f"task {config.task}: " + (
-            control.children[entry].description)
+    for name, config in params.controls.items():
+        entry = params.control_entries[name]
+        node = _model_doc(config, *names.get(entry, ((), ())))
+        node.children = {"entry": Doc("the study entry the control runs on (its system, "
+                                      "trajectories and models)"), **node.children}
+        node.description = f"task {config.task} on {entry}: " + node.description
+        control.children[name] = node
     return root
 
 

@@ -268,7 +268,7 @@ def test_end_to_end_metrics_curves_and_report(tiny_study: Study) -> None:
     assert list(metrics["models"]) == every
     assert metrics["n_val"] == 4 and metrics["n_steps"] == 100
     assert metrics["horizons"] == ["h10", "h50", "to_end"]
-    assert metrics["pose_states"] == ["x"]
+    assert metrics["pose_states"] == ["x", "xdot"]   # the block also reports its velocity
     for name in every:
         block = metrics["models"][name]
         to_end = block["pose_nrmse"]["to_end"]
@@ -276,7 +276,7 @@ def test_end_to_end_metrics_curves_and_report(tiny_study: Study) -> None:
         assert to_end["ci_low"] <= to_end["mean"] <= to_end["ci_high"]
         assert to_end["n_drops"] == 4 and to_end["n_diverged"] == 0
         assert set(block["phases"]) == {"sticking", "sliding"}
-        assert block["pose_units"] == {"x": "mm"}
+        assert block["pose_units"] == {"x": "mm", "xdot": "m/s"}
         rows = list(csv.DictReader((data / "curves" / f"{name}.csv").open()))
         assert len(rows) == 101 and rows[0]["step"] == "0"
         assert float(rows[0]["pose_nrmse_mean"]) == pytest.approx(0.0, abs=1e-12) or (

@@ -103,18 +103,20 @@ def test_a_digest_changes_with_one_byte_and_ignores_other_code(tmp_path: Path) -
 
 
 SYSTEMS = {"block": "block", "block_u": "block", "peg": "peg", "osc": "recorded"}
+CONTROLS = {"block_u": "block_u", "peg": "peg", "peg_contact": "peg"}
+"""Control blocks -> the entry each names (two on the peg)."""
 
 
 @pytest.fixture(scope="module")
 def shipped() -> dict[str, dict]:
-    return {name: json.loads(text) for name, text in cd.texts(ROOT / "koopcli",
-                                                               SYSTEMS).items()}
+    return {name: json.loads(text) for name, text in cd.texts(ROOT / "koopcli", SYSTEMS,
+                                                               CONTROLS).items()}
 
 
 def test_families_are_per_entry_and_take_their_own_system(shipped: dict[str, dict]) -> None:
     kinds = [*cd.ENTRY_KINDS]
     assert set(shipped) == {f"{k}-{e}.json" for k in kinds for e in SYSTEMS} | {
-        "params.json", "report.json"}
+        f"control-{c}.json" for c in CONTROLS} | {"params.json", "report.json"}
     block, peg = shipped["simulate-block.json"], shipped["simulate-peg.json"]
     assert block["lookups"] == ["koopcli.systems.block:SlidingBlock"]
     assert peg["lookups"] == ["koopcli.systems.peg.system:Peg"]
@@ -128,6 +130,22 @@ def test_families_are_per_entry_and_take_their_own_system(shipped: dict[str, dic
     assert "koopcli/cli.py" not in shipped["report.json"]["files"]
     for text in shipped.values():
         assert not set(cd.PLUMBING) & set(text["files"])
+
+
+def test_control_families_are_per_block_and_take_their_entrys_tasks(
+        shipped: dict[str, dict]) -> None:
+    """Issue 31: a control family per control block (two on one entry), each with the tasks
+    of its entry's system only."""
+    block, peg = shipped["control-block_u.json"], shipped["control-peg_contact.json"]
+    assert "koopcli.systems.block.tracking:TrackingTask" in block["lookups"]
+    assert not [r for r in block["lookups"] if "systems.peg" in r]
+    assert {"koopcli.systems.peg.insertion:InsertionTask",
+            "koopcli.systems.peg.contact_task:ContactTask"} <= set(peg["lookups"])
+    assert not [r for r in peg["lookups"] if "systems.block" in r]
+    assert shipped["control-peg.json"] == {**peg, "family": "control-peg"}
+    assert "koopcli/systems/peg/contact_task.py" in peg["files"]
+    assert "koopcli/stages/control.py" in peg["files"]
+    assert cd.study_controls(ROOT / "params.yaml")["peg_u_contact"] == "peg_u"
 
 
 def test_the_params_family_holds_the_declarations_it_reads(shipped: dict[str, dict]) -> None:

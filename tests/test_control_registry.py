@@ -312,7 +312,7 @@ def test_an_unregistered_task_and_a_model_nobody_plans_are_refused(registered: N
     from koopcli.systems import get_task
 
     with pytest.raises(KeyError, match=r"unknown control task 'nosuch'; choose one of "
-                                       r"\['block', 'peg', 'toy'\]"):
+                                       r"\['block', 'peg', 'peg_contact', 'toy'\]"):
         get_task("nosuch")
     with pytest.raises(ArtefactError, match="unknown control task 'nosuch'"):
         parse_control_metrics({"task": "nosuch"})

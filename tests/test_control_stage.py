@@ -35,7 +35,7 @@ def _raw() -> dict:
     del raw["cluster_rbf"]["block"]["rbf_uniform"]
     for name in ("rbf_uniform", "knn", "poly"):
         del raw["train"]["block"][name]
-    raw["control"] = {"block": dict(TINY_CONTROL)}
+    raw["control"] = {"block": {"entry": "block", **TINY_CONTROL}}
     return raw
 
 
@@ -168,7 +168,7 @@ def test_no_control_block_is_a_params_error(control_study: tuple[Path, Path],
     result = koop("control", "-s", "block", "--params", write_params(tmp_path / "p.yaml", raw),
                   "--data-dir", data)
     assert result.exit_code == 2
-    assert "control.block: missing" in result.stderr
+    assert "--system: 'block' is not a control block" in result.stderr
 
 
 def _section(params: Path, data: Path) -> tuple[str, int]:

@@ -69,7 +69,9 @@ def instances(name: str, params: dict[str, Any] = PARAMS) -> list[dict[str, str]
     if "foreach" in stage:
         over = substitute_ref(stage["foreach"], params)
         assert isinstance(over, dict), f"{name}: foreach over {stage['foreach']}"
-        return [{"key": k, "item": v} for k, v in over.items()]
+        return [{"key": k, "item": v,  # a mapping item's own keys: ${item.entry}
+                 **({f"item.{a}": str(b) for a, b in v.items()} if isinstance(v, dict) else {})}
+                for k, v in over.items()]
     if "matrix" in stage:
         axes = {axis: substitute_ref(ref, params) for axis, ref in stage["matrix"].items()}
         combos = itertools.product(*(list(v) for v in axes.values()))  # dict: its keys
@@ -170,8 +172,10 @@ def test_code_is_one_digest_per_stage_and_only_the_code_stage_reads_the_package(
     itself; every family holds io and params."""
     assert paths(STAGES["code"]["deps"]) == ["koopcli"]
     assert paths(STAGES["code"]["outs"]) == [str(a.code_dir(Path("data")))]
+    controls = {name: block["entry"] for name, block in PARAMS["control"].items()}
     families = {name.removesuffix(".json"): json.loads(text)["files"]
-                for name, text in cd.texts(ROOT / "koopcli", PARAMS["systems"]).items()}
+                for name, text in cd.texts(ROOT / "koopcli", PARAMS["systems"],
+                                           controls).items()}
     for name in set(STAGES) - {"code"}:
         for deps, values in zip(expanded(name, "deps"), instances(name), strict=True):
             assert not [d for d in deps if d.startswith("koopcli")], name
@@ -193,7 +197,7 @@ def test_commands_are_koop_commands_with_real_options() -> None:
         cmd = body(stage)["cmd"].split()
         assert cmd[0] == "koop" and cmd[1] in commands, name
         for option in [w for w in cmd if w.startswith("--")]:
-            assert option in ("--system", "--model"), (name, option)
+            assert option in ("--system", "--model", "--control"), (name, option)
 
 
 def test_outputs_are_where_the_commands_write() -> None:
@@ -224,6 +228,23 @@ def test_outputs_are_where_the_commands_write() -> None:
         assert outs == [str(a.eval_path(d, entry))]
         assert metrics == [str(a.metrics_path(d, entry))]
         assert plots == [str(a.plots_path(d, entry, "m").parent)]
+    for outs, metrics, deps, v in zip(one("control", "outs"), one("control", "metrics"),
+                                      one("control", "deps"), instances("control"),
+                                      strict=True):
+        name, entry = v["key"], v["item.entry"]  # outputs by block name, inputs by its entry
+        assert outs == [str(a.control_dir(d, name))]
+        assert metrics == [str(a.control_metrics_path(d, name))]
+        assert {str(a.trajectories_path(d, entry)), str(d / entry / "models")} <= set(deps)
+
+
+def test_two_control_blocks_run_on_one_entry() -> None:
+    """The shipped study runs the peg's insertion in flight and decided in contact, both on
+    peg_u: two control stages, each writing under its own name."""
+    names = [v["key"] for v in instances("control")]
+    entries = [v["item.entry"] for v in instances("control")]
+    assert "peg_u" in names and "peg_u_contact" in names
+    assert entries.count("peg_u") == 2
+    assert PARAMS["control"]["peg_u_contact"]["task"] == "peg_contact"
 
 
 def test_the_stages_cover_the_study() -> None:

@@ -255,7 +255,7 @@ def test_a_typo_names_the_closest_key_at_any_depth() -> None:
     assert "simulate.block.excitation.p_zeor: unknown key (got 0); did you mean 'p_zero'?" in msg
 
     def control_typo(r):
-        r["control"] = {"block": {"modles": ["rbf"]}}
+        r["control"] = {"block": {"entry": "block", "modles": ["rbf"]}}
     assert "control.block.modles: unknown key; did you mean 'models'?" in bad(control_typo)
     # nothing close: no guess, the listing command instead
     msg = bad(lambda r: r["train"]["block"]["knn"].update(zzzzzz=1))

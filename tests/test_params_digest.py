@@ -62,10 +62,23 @@ def test_a_base_block_reruns_its_refinements_too() -> None:
 
 def test_physics_set_once_reaches_every_variant_that_merges_it() -> None:
     """``peg_u`` merges ``peg`` (``<<: *peg``): the contact stiffness is one line, and a
-    change of it reruns both entries' simulations and the control that simulates peg_u."""
+    change of it reruns both entries' simulations and both controls that simulate peg_u
+    (the insertion in flight and the one decided in contact)."""
     new = edited("    stiffness: 1.0e6         # contact spring k, N/m",
                  "    stiffness: 2.0e6         # contact spring k, N/m")
-    assert changed_by(SHIPPED_TEXT, new) == {"simulate-peg", "simulate-peg_u", "control-peg_u"}
+    assert changed_by(SHIPPED_TEXT, new) == {"simulate-peg", "simulate-peg_u", "control-peg_u",
+                                             "control-peg_u_contact"}
+
+
+def test_a_control_block_reruns_only_its_own_stage() -> None:
+    """Issue 31: two control blocks on one entry are two stages, each on its own slice."""
+    new = edited("    tilt_tol_deg: 1.0", "    tilt_tol_deg: 0.5")
+    assert changed_by(SHIPPED_TEXT, new) == {"control-peg_u_contact", "report"}
+    raw = yaml.safe_load(SHIPPED_TEXT)
+    texts = pd.slices(raw, parse_params(raw).top)
+    contact = json.loads(texts["control-peg_u_contact.json"])["params"]
+    assert contact["control.peg_u_contact"]["entry"] == "peg_u"
+    assert "simulate.peg_u" in contact and "control.peg_u" not in contact
 
 
 def test_an_rbf_setting_reruns_only_its_clustering() -> None:
@@ -125,8 +138,8 @@ def test_digest_params_writes_one_slice_per_stage_and_rewrites_it_identically(
     assert texts == texts_of(SHIPPED_TEXT)
     # one slice per stage of the shipped study: 4 entries x (simulate, 4 RBF sets and their
     # fits, 7 models without an RBF set, 5 multi-step fits, evaluate), 5 bilinear fits on
-    # each of the 2 input entries, 2 control stages, the report
-    assert len(texts) == 4 * (1 + 2 * 4 + 7 + 5 + 1) + 5 * 2 + 2 + 1
+    # each of the 2 input entries, 3 control stages (2 on peg_u), the report
+    assert len(texts) == 4 * (1 + 2 * 4 + 7 + 5 + 1) + 5 * 2 + 3 + 1
     assert f"the params of {len(texts)} stages" in first.output
     dkn = json.loads(texts["train-peg-dkn.json"])
     assert dkn["stage"] == "train-peg-dkn"

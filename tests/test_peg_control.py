@@ -188,7 +188,7 @@ def test_a_peg_task_on_the_block_is_refused(tmp_path) -> None:  # type: ignore[n
     import yaml
 
     raw = yaml.safe_load(open("params.yaml").read())
-    raw["control"]["block_u"] = {"task": "peg"}
+    raw["control"]["block_u"] = {"entry": "block_u", "task": "peg"}
     path = tmp_path / "params.yaml"
     path.write_text(yaml.safe_dump(raw))
     with pytest.raises(ParamsError, match="task 'peg' does not run on system 'block'"):

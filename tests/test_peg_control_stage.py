@@ -36,7 +36,7 @@ def _raw() -> dict:
                              "excitation": {"u_max": [0.3, 0.5], "hold_range": [0.01, 0.03],
                                             "step_multiple": 5}}},
         "train": {"peg": {"stride": 5, "freeze": {}, "dmd": {}}},
-        "control": {"peg": dict(TINY_PEG_CONTROL)},
+        "control": {"peg": {"entry": "peg", **TINY_PEG_CONTROL}},
     }
 
 
@@ -100,7 +100,7 @@ def test_bad_peg_control_exits_2(peg_study: tuple[Path, Path], tmp_path: Path,
     raw = _raw()
     raw["control"]["peg"].update(change)
     if change.get("task") == "block":
-        raw["control"]["peg"] = {"task": "block"}
+        raw["control"]["peg"] = {"entry": "peg", "task": "block"}
     params = write_params(tmp_path / "params.yaml", raw)
     result = koop("control", "--system", "peg", "--params", params, "--data-dir", data,
                   "--out-dir", tmp_path / "c", "--metrics", tmp_path / "m.json")

@@ -1,4 +1,4 @@
-"""``control.<entry>``: the params block of the entry's control task, picked by its ``task`` key.
+"""``control.<name>``: the params block of the entry's control task, picked by its ``task`` key.
 
 Every task registered in :data:`koopcli.systems.TASKS` brings its ``Config``
 (``ControlTask.Config``) and names the system it runs on in
@@ -22,7 +22,7 @@ def tasks_of(module: str) -> list[str]:
 
 
 def task_name(block: Mapping[str, Any], module: str) -> str:
-    """The task a ``control.<entry>`` block names (``task``), or the first task of the entry's
+    """The task a ``control.<name>`` block names (``task``), or the first task of the entry's
     system ``module``; ``ValueError`` when the task is unknown or runs on another system."""
     offered = tasks_of(module)
     task = block.get("task") if isinstance(block, Mapping) else None

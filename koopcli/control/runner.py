@@ -76,7 +76,7 @@ def run_task(
     the line-up (:func:`~koopcli.control.controllers.lineup`) on the held-out tasks on the
     true plant, score and summarise each, and compare them pairwise.
 
-    ``models``: name -> fitted model with ``B``, in the order of ``control.<entry>.models``;
+    ``models``: name -> fitted model with ``B``, in the order of ``control.<name>.models``;
     ``write(spec, arrays)`` gets each controller's artefact arrays as soon as it has run;
     ``say`` the progress lines.
     """
@@ -101,7 +101,7 @@ def run_task(
         idx = every if spec.tasks is None else np.asarray(spec.tasks, dtype=np.int64)
         say(f"{spec.label} on {idx.size} tasks of {cfg.run_duration} s")
         tic = time.perf_counter()
-        runs = task.run(spec.make(), held, idx)
+        runs = task.run_fresh(spec.make, held, idx)
         walls[f"closed_loop_{spec.name}_s"] = time.perf_counter() - tic
         records = [task.score(r, int(i)) for r, i in zip(runs, idx, strict=True)]
         results[spec.name] = {

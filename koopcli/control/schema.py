@@ -119,7 +119,7 @@ class ControlResults(Strict):
     entry: str
     task: str
     params: dict[str, Any]
-    """``control.<entry>`` as the stage ran it (compared with params.yaml by the report)."""
+    """``control.<name>`` as the stage ran it (compared with params.yaml by the report)."""
     seed: int
     inputs: dict[str, str]
     """Fingerprints of the trajectories and each model the stage read."""

@@ -2,7 +2,7 @@
 every controller on it.
 
 A :class:`ControlTask` is one family of closed-loop tasks on one system (the block's
-tracking, the peg's insertion): its params block (``control.<entry>``, :attr:`Config`), the
+tracking, the peg's insertions): its params block (``control.<name>``, :attr:`Config`), the
 held-out and tuning tasks drawn from named seed streams, the true plant and the loop on it,
 the success rule and per-run metrics, the cost it hands to Koopman MPC, the controllers it
 provides itself (a tuned hand-written feedback, its planner on the true model, the "ceiling"),
@@ -47,8 +47,9 @@ class Controller(Protocol):
 
 @dataclass(frozen=True)
 class Streams:
-    """The named random streams of one study entry's control stage: every draw of a task
-    comes from ``(seed, "control", entry, name)``, independent of the others."""
+    """The named random streams of one control block's stage: every draw of a task comes
+    from ``(seed, "control", entry, name)``, independent of the others; ``entry`` is the
+    block's name (a block named after its study entry draws what it always drew)."""
 
     seed: int
     entry: str
@@ -99,14 +100,14 @@ class Tuning:
 
 
 class ControlTask(ABC):
-    """One closed-loop task family on one system; one instance per study entry and run."""
+    """One closed-loop task family on one system; one instance per control block and run."""
 
     name: ClassVar[str]
-    """Registry key: ``control.<entry>.task``."""
+    """Registry key: ``control.<name>.task``."""
     system: ClassVar[str]
     """The system module the task runs on (a :data:`koopcli.systems.SYSTEMS` key)."""
     Config: ClassVar[type[BaseModel]]
-    """``control.<entry>``: pydantic, ``extra="forbid"``, with a ``task: Literal[name]`` field
+    """``control.<name>``: pydantic, ``extra="forbid"``, with a ``task: Literal[name]`` field
     and at least ``models``, ``horizon``, ``run_duration`` and ``confidence``."""
     Results: ClassVar[type[BaseModel]]
     """The typed ``control_metrics.json`` (a :class:`koopcli.control.schema.ControlResults`)."""
@@ -124,7 +125,8 @@ class ControlTask(ABC):
         """``cfg``: a :attr:`Config`; ``system``: the entry's system (a
         :class:`~koopcli.systems.base.System` of module :attr:`system`); ``dt``: the control
         interval (the models' step), s, ``stride`` output intervals of the simulation;
-        ``entry`` names the study entry in messages; ``streams`` its random streams."""
+        ``entry`` names the control block in messages (``control.<entry>``); ``streams``
+        its random streams."""
         self.cfg, self.system, self.dt = cfg, system, float(dt)
         self.entry, self.streams, self.stride = entry, streams, int(stride)
         self.n_steps = int(round(cfg.run_duration / self.dt))
@@ -138,7 +140,7 @@ class ControlTask(ABC):
     @classmethod
     def check(cls, cfg: Any, system: Any, entry: str) -> None:
         """Refuse params the task cannot run before any data is read: a
-        :class:`~koopcli.errors.ParamsError` that names the key (``control.<entry>.<key>``).
+        :class:`~koopcli.errors.ParamsError` that names the key (``control.<name>.<key>``).
         By default the task runs whatever its ``Config`` accepts."""
         return None
 
@@ -182,6 +184,13 @@ class ControlTask(ABC):
         """Run ``controller`` on the tasks ``idx`` on the true plant, one run record each
         (with ``solve_s`` (n_steps,), the wall time of each control call, NaN where none)."""
 
+    def run_fresh(self, make: Callable[[], Controller], tasks: TaskSet, idx: np.ndarray
+                  ) -> list[Any]:
+        """:meth:`run` with controllers made by ``make`` (a fresh controller per call): by
+        default one controller for the tasks ``idx``; a task may make one per task to step
+        them on its plant together."""
+        return self.run(make(), tasks, idx)
+
     @abstractmethod
     def score(self, run: Any, task: int) -> dict[str, Any]:
         """The per-run metrics of one run on held-out task ``task`` (JSON-plain)."""
@@ -218,6 +227,21 @@ class ControlTask(ABC):
         """The task's report section from its typed ``results``, each controller's artefact
         arrays :attr:`run_keys` (``runs``) and the recorded solve times (``times``, possibly
         empty)."""
+
+
+    @classmethod
+    def contrast(cls, results: Any, runs: Mapping[str, Mapping[str, np.ndarray]],
+                 better: str, worse: str, tasks: Sequence[int]) -> list[Item]:
+        """Why controller ``better`` (a Koopman MPC on a more accurate model) fails the
+        held-out ``tasks`` that controller ``worse`` (on a less accurate one) succeeds on:
+        what the report shows under the accuracy-against-control table. By default the
+        tasks named; a task draws them (the peg: traces over the geometry)."""
+        from koopcli.control.section import Paragraph
+
+        labels = results.labels()
+        return [Paragraph(f"{labels[better]} fails {len(tasks)} task(s) that "
+                          f"{labels[worse]} succeeds on: {', '.join(map(str, tasks[:12]))}"
+                          f"{' ...' if len(tasks) > 12 else ''}.")]
 
 
 def open_loop_error(model: Any, x: np.ndarray, u: np.ndarray, horizon: int) -> dict[str, Any]:

@@ -1,18 +1,21 @@
-"""Report section "Control through contact", for any control task: from ``koop control``'s
-artefacts (``data/<entry>/control/``, ``control_metrics.json`` read through its task's
-schema) and, when this machine recorded them, its solve times.
+"""Report section "Control through contact", one per control block, for any control task:
+from ``koop control``'s artefacts (``data/<name>/control/``, ``control_metrics.json`` read
+through its task's schema) and, when this machine recorded them, its solve times.
 
-The section checks that the results are current (params, seed, trajectories, models), lets
-the task draw its own part (``ControlTask.section``: text, figures, tables built from the
-typed results), renders the solve-time figure where the task places it, and ends with the
-paired comparisons of the controllers on the same tasks. Labels and colours come with the
-results (set by the controller registry and the task); no controller is named here.
+The section checks that the results are current (params, seed, the entry's trajectories and
+models), lets the task draw its own part (``ControlTask.section``: text, figures, tables
+built from the typed results), renders the solve-time figure where the task places it,
+sets each model's error from measured states (the entry's ``metrics.json``) beside its
+closed-loop success with their rank correlation (:func:`accuracy`), and ends with the paired
+comparisons of the controllers on the same tasks. Labels and colours come with the results
+(set by the controller registry and the task); no controller is named here.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -93,19 +96,20 @@ def comparisons(doc: Document, m: ControlResults) -> None:
                     comparison_rows(m, "all_pairs"))
 
 
-def _read_runs(out_dir: Path, names: list[str], entry: str, keys: tuple[str, ...]
+def _read_runs(out_dir: Path, names: list[str], control: str, keys: tuple[str, ...]
                ) -> dict[str, dict[str, np.ndarray]]:
     runs = {}
     for name in names:
-        art = open_group(out_dir / f"{name}.zarr", "control", f"`koop control --system {entry}`")
+        art = open_group(out_dir / f"{name}.zarr", "control",
+                         f"`koop control --control {control}`")
         runs[name] = {k: art.array(k) for k in keys}
     return runs
 
 
-def _solve_times(data_dir: Path, entry: str, fp: str) -> dict[str, Any]:
-    """The recorded solve times of the run with fingerprint ``fp``, or {} (another run, or
-    none)."""
-    timing_file = timing_path(data_dir, entry, "control")
+def _solve_times(data_dir: Path, control: str, fp: str) -> dict[str, Any]:
+    """The recorded solve times of control block ``control``'s run with fingerprint ``fp``,
+    or {} (another run, or none)."""
+    timing_file = timing_path(data_dir, control, "control")
     if not timing_file.is_file():
         return {}
     try:
@@ -117,13 +121,15 @@ def _solve_times(data_dir: Path, entry: str, fp: str) -> dict[str, Any]:
     return {}
 
 
-def _stale(params: Params, data_dir: Path, entry: str, m: ControlResults) -> str | None:
+def _stale(params: Params, data_dir: Path, control: str, m: ControlResults) -> str | None:
     """Why the results are not those params.yaml and the artefacts on disk would give."""
-    rerun = f"rerun koop control --system {entry}"
-    current = dump(params.control(entry)) if entry in params.top.control else None
-    if m.params != current or m.seed != params.seed:
-        return (f"Control results are stale (made with other control.{entry} params or seed "
-                f"than params.yaml holds); {rerun}.")
+    rerun = f"rerun koop control --control {control}"
+    known = control in params.top.control
+    current = dump(params.control(control)) if known else None
+    entry = params.control_entry(control) if known else m.entry
+    if m.params != current or m.seed != params.seed or m.entry != entry:
+        return (f"Control results are stale (made with other control.{control} params or "
+                f"seed than params.yaml holds); {rerun}.")
     trajectories = trajectories_path(data_dir, entry)
     try:
         data_now = read_trajectory_fingerprint(trajectories, entry)
@@ -141,6 +147,173 @@ def _stale(params: Params, data_dir: Path, entry: str, m: ControlResults) -> str
             return (f"Control results are stale (made with another {model} model than "
                     f"data/{entry}/models/{model}.zarr); {rerun}.")
     return None
+
+
+# --- model accuracy against closed-loop success ----------------------------------------
+
+
+@dataclass(frozen=True)
+class ModelPoint:
+    """One Koopman MPC's model: its error from measured states at each horizon (the
+    evaluation's mean nRMSE of the pose, ``None`` where not evaluated) and its success."""
+
+    model: str
+    controller: str
+    errors: dict[str, float | None]
+    successes: int
+    n_tasks: int
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.n_tasks if self.n_tasks else float("nan")
+
+
+def measured_errors(data_dir: Path, entry: str) -> tuple[list[str], dict[str, dict[str, float]]]:
+    """The horizons (``h10``, ...) and each model's mean pose nRMSE from measured states
+    (``measured.models.<m>.pose_nrmse.<h>.mean``) of ``data/<entry>/metrics.json``; empty
+    where the entry is not evaluated."""
+    from koopcli.io.artefacts import metrics_path
+
+    try:
+        measured = json.loads(metrics_path(data_dir, entry).read_text())["measured"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return [], {}
+    horizons = [str(h) for h in measured.get("horizons", [])]
+    out: dict[str, dict[str, float]] = {}
+    for model, block in (measured.get("models") or {}).items():
+        nrmse = block.get("pose_nrmse", {}) if isinstance(block, dict) else {}
+        out[model] = {h: float(nrmse[h]["mean"]) for h in horizons
+                      if isinstance(nrmse.get(h), dict) and nrmse[h].get("mean") is not None}
+    return horizons, out
+
+
+def model_points(m: ControlResults, errors: Mapping[str, Mapping[str, float]],
+                 horizons: list[str]) -> list[ModelPoint]:
+    """Every Koopman MPC's model with its errors and its success on every task it ran."""
+    out = []
+    for model, info in m.models.items():
+        s = m.controllers[info.controller].subsets["all"]
+        out.append(ModelPoint(model, info.controller,
+                              {h: errors.get(model, {}).get(h) for h in horizons},
+                              s.success.n, s.n_tasks))
+    return out
+
+
+def rank_correlation(points: list[ModelPoint], horizon: str) -> dict[str, Any]:
+    """Spearman's rank correlation over models between the error at ``horizon`` and the
+    success rate, with its two-sided p (``scipy.stats.spearmanr``); ``None`` where fewer than
+    three models have both or either is constant. A model of contact that matters for control
+    reads as a negative rho: the lower the error, the more successes."""
+    from scipy.stats import spearmanr
+
+    pts = [(p.errors[horizon], p.rate) for p in points if p.errors.get(horizon) is not None]
+    if len(pts) < 3 or len({e for e, _ in pts}) < 2 or len({r for _, r in pts}) < 2:
+        return {"n": len(pts), "rho": None, "p": None}
+    res = spearmanr([e for e, _ in pts], [r for _, r in pts])
+    return {"n": len(pts), "rho": float(res.statistic), "p": float(res.pvalue)}
+
+
+def inversions(points: list[ModelPoint], horizon: str) -> list[tuple[ModelPoint, ModelPoint]]:
+    """Pairs (better, worse): ``better`` predicts more accurately at ``horizon`` (by more
+    than a tenth) yet succeeds less often than ``worse``, the largest gaps in success
+    first."""
+    pairs = []
+    for a in points:
+        for b in points:
+            ea, eb = a.errors.get(horizon), b.errors.get(horizon)
+            if ea is None or eb is None or a is b:
+                continue
+            if ea < 0.9 * eb and a.rate < b.rate:
+                pairs.append((a, b))
+    return sorted(pairs, key=lambda ab: (ab[0].rate - ab[1].rate, ab[0].model, ab[1].model))
+
+
+def accuracy_figure(points: list[ModelPoint], horizons: list[str], colours: Mapping[str, str]
+                    ) -> Figure:
+    """Success rate against the error from measured states, one panel per horizon."""
+    fig, axes = plt.subplots(1, len(horizons), figsize=(3.6 * len(horizons), 3.4),
+                             squeeze=False, sharey=True)
+    for ax, h in zip(axes[0], horizons, strict=True):
+        for p in points:
+            e = p.errors.get(h)
+            if e is None:
+                continue
+            ax.scatter([e], [p.rate * 100], color=colours.get(p.controller, "k"), s=22)
+            ax.annotate(p.model, (e, p.rate * 100), fontsize=6, xytext=(3, 2),
+                        textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_xlabel(f"pose nRMSE from measured states, {h}")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].set_ylabel("closed-loop success (%)")
+    fig.tight_layout()
+    return fig
+
+
+def accuracy(doc: Document, m: ControlResults, task: Any,
+             runs: Mapping[str, Mapping[str, np.ndarray]],
+             times: Mapping[str, Mapping[str, Any]], data_dir: Path) -> None:
+    """Each model's error from measured states beside its closed-loop success, their rank
+    correlation over models per horizon, and where a more accurate model controls worse,
+    the tasks it fails (drawn by the task: ``ControlTask.contrast``)."""
+    horizons, errors = measured_errors(data_dir, m.entry)
+    points = model_points(m, errors, horizons)
+    if len(points) < 2:
+        return
+    if not horizons:
+        doc.paragraph(f"Model accuracy against control: {m.entry} is not evaluated here "
+                      f"(data/{m.entry}/metrics.json), so no error from measured states "
+                      "stands beside the successes.")
+        return
+    conf = m.confidence
+    from koopcli.stats import wilson_interval
+
+    rows = []
+    for p in sorted(points, key=lambda p: (-p.rate, p.model)):
+        low, high = wilson_interval(p.successes, p.n_tasks, conf)
+        rows.append([p.model, m.controllers[p.controller].kind, m.models[p.model].n_lift,
+                     *("n/a" if p.errors[h] is None else f"{p.errors[h]:.4f}"
+                       for h in horizons),
+                     f"{p.successes}/{p.n_tasks} ({p.rate:.0%} [{low:.0%}, {high:.0%}])"])
+    corr = {h: rank_correlation(points, h) for h in horizons}
+    said = "; ".join(
+        f"{h}: rho = {c['rho']:+.2f} (p = {c['p']:.2g}, {c['n']} models)"
+        if c["rho"] is not None else f"{h}: undefined ({c['n']} models with an error, or "
+        "a constant column)" for h, c in corr.items())
+    doc.paragraph(
+        f"Model accuracy against control: each Koopman MPC's model with its error from "
+        f"measured states (data/{m.entry}/metrics.json: the mean pose nRMSE over steps "
+        f"1..h from states measured along the validation runs, as an MPC uses a model) "
+        f"beside its closed-loop success ({conf:.0%} Wilson interval). Spearman rank "
+        f"correlation over models between error and success ({said}): a negative rho means "
+        "the more accurate models control better.")
+    doc.table(["model", "MPC", "lifted size", *(f"nRMSE {h}" for h in horizons),
+               "success"], rows)
+    doc.figure(accuracy_figure(points, horizons, m.colours()),
+               "Closed-loop success of each Koopman MPC against its model's error from "
+               "measured states, per horizon (log scale).")
+    h = horizons[len(horizons) // 2]
+    pairs = inversions(points, h)
+    if not pairs:
+        doc.paragraph(f"No model that predicts more accurately ({h}) controls worse than a "
+                      "less accurate one.")
+        return
+    better, worse = pairs[0]
+    doc.paragraph(
+        f"Where accuracy does not give control ({h}): "
+        + "; ".join(f"{a.model} ({a.errors[h]:.4f}, {a.rate:.0%}) below {b.model} "
+                    f"({b.errors[h]:.4f}, {b.rate:.0%})" for a, b in pairs[:6])
+        + (f" and {len(pairs) - 6} more pairs" if len(pairs) > 6 else "") + ".")
+    shared = _discordant(m, better.controller, worse.controller)
+    if shared:
+        render(doc, m, task.contrast(m, runs, better.controller, worse.controller, shared),
+               times)
+
+
+def _discordant(m: ControlResults, a: str, b: str) -> list[int]:
+    """The tasks both ran where ``a`` fails and ``b`` succeeds, in task order."""
+    sa = {t.task: t.success for t in m.controllers[a].per_task}
+    sb = {t.task: t.success for t in m.controllers[b].per_task}
+    return sorted(i for i in sa if i in sb and not sa[i] and sb[i])
 
 
 def render(doc: Document, m: ControlResults, parts: list[items.Item],
@@ -164,23 +337,27 @@ def render(doc: Document, m: ControlResults, parts: list[items.Item],
                             "koopcli.control.section")
 
 
-def control_section(doc: Document, params: Params, data_dir: Path, entry: str) -> None:
-    """The section, if ``koop control`` has run for ``entry``; nothing otherwise."""
-    path = control_metrics_path(data_dir, entry)
+def control_section(doc: Document, params: Params, data_dir: Path, control: str) -> None:
+    """The section of control block ``control``, if ``koop control`` has run for it; nothing
+    otherwise."""
+    path = control_metrics_path(data_dir, control)
     if not path.is_file():
         return
-    doc.heading("Control through contact", 3)
     try:
         m = load_control_metrics(path)
         task = get_task(m.task)
-        runs = _read_runs(control_dir(data_dir, entry), m.order, entry, task.run_keys)
+        runs = _read_runs(control_dir(data_dir, control), m.order, control, task.run_keys)
     except (OSError, ValueError, KeyError, KoopError) as exc:
-        doc.paragraph(f"Control results unreadable ({exc}); rerun koop control --system {entry}.")
+        doc.heading(f"Control through contact: {control}", 3)
+        doc.paragraph(f"Control results unreadable ({exc}); rerun koop control --control "
+                      f"{control}.")
         return
-    stale = _stale(params, data_dir, entry, m)
+    doc.heading(f"Control through contact: {control} (task {m.task} on {m.entry})", 3)
+    stale = _stale(params, data_dir, control, m)
     if stale is not None:
         doc.paragraph(stale)
         return
-    times = _solve_times(data_dir, entry, m.fingerprint)
+    times = _solve_times(data_dir, control, m.fingerprint)
     render(doc, m, task.section(m, runs, times), times)
+    accuracy(doc, m, task, runs, times, data_dir)
     comparisons(doc, m)

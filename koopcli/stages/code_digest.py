@@ -15,8 +15,10 @@ declaration (``PARAMS_KEYS`` and ``UPSTREAM_KEYS``, ``koopcli.stages.contract``)
 which registries it looks up (:data:`LOOKUPS`), and an entry's families take only its own
 system's entries: the block's stages do not rerun when the peg's code changes. Families are
 per study entry (``simulate-<entry>``, ``cluster-rbf-<entry>``, ``train-<entry>``,
-``evaluate-<entry>``, ``control-<entry>``) and for the study (``params``, ``report``), so
-this stage reads ``systems`` (dvc.yaml: ``params: [systems]``).
+``evaluate-<entry>``), per control block (``control-<name>``, with the system of the entry
+it names) and for the study (``params``, ``report``), so this stage reads ``systems`` and
+``control`` (dvc.yaml: ``params: [systems, control]``; only each block's name and ``entry``
+count).
 
 The files digested are those of the ``koopcli/`` folder of the repository the stage runs
 in (DVC's root, the working directory), the folder dvc.yaml's ``code`` stage watches; the
@@ -36,11 +38,15 @@ from pathlib import Path
 from koopcli.stages.contract import EVERY_KEY, STAGE_MODULES, declaration, module_file
 from koopcli.stages.imports import Package, closure
 
-PARAMS_KEYS = ("systems",)
-"""This stage reads the study's entries and their system modules (its families' names)."""
+PARAMS_KEYS = ("systems", "control")
+"""This stage reads the study's entries and their system modules, and the control blocks'
+names and entries (its families' names)."""
 
-ENTRY_KINDS = ("simulate", "cluster-rbf", "train", "evaluate", "control")
+ENTRY_KINDS = ("simulate", "cluster-rbf", "train", "evaluate")
 """Stage kinds with one family per study entry (the entry's system is part of its code)."""
+
+CONTROL_KIND = "control"
+"""The stage kind with one family per control block (its entry's system is its code)."""
 
 STUDY_KINDS = ("params", "report")
 """Stage kinds with one family for the whole study."""
@@ -142,8 +148,10 @@ def lookups(package: Package, keys: Iterable[str], module: str | None = None) ->
     return taken
 
 
-def families(package: Package, systems: Mapping[str, str]) -> list[Family]:
-    """Every digest file of a study whose entries are ``systems`` (entry -> module)."""
+def families(package: Package, systems: Mapping[str, str],
+             controls: Mapping[str, str] | None = None) -> list[Family]:
+    """Every digest file of a study whose entries are ``systems`` (entry -> module) and
+    whose control blocks are ``controls`` (name -> the entry it names)."""
     from koopcli.stages.contract import fields
     from koopcli.stages.params_digest import DECLARING
 
@@ -155,6 +163,12 @@ def families(package: Package, systems: Mapping[str, str]) -> list[Family]:
             keys = (*filled.keys, *filled.upstream)
             out.append(Family(f"{kind}-{entry}", (STAGE_MODULES[kind], CONTRACT),
                               tuple(sorted(lookups(package, keys, module)))))
+    declared = declaration(CONTROL_KIND)
+    for name, entry in (controls or {}).items():
+        filled = declared.filled(fields(entry, None, name) | {"model": "*", "base": "*"})
+        keys = (*filled.keys, *filled.upstream)
+        out.append(Family(f"{CONTROL_KIND}-{name}", (STAGE_MODULES[CONTROL_KIND], CONTRACT),
+                          tuple(sorted(lookups(package, keys, systems[entry])))))
     report = declaration("report")
     out.append(Family("params", (STAGE_MODULES["params"], CONTRACT),
                       tuple(sorted(lookups(package, [EVERY_KEY]))), DECLARING))
@@ -210,12 +224,28 @@ def study_systems(params_path: Path) -> dict[str, str]:
     return dict(systems)
 
 
-def texts(root: Path, systems: Mapping[str, str]) -> dict[str, str]:
+def study_controls(params_path: Path) -> dict[str, str]:
+    """The control blocks of the params file: name -> the study entry it names (blocks
+    without a valid entry left out: the ``params`` stage refuses them)."""
+    from koopcli.params import load_raw
+
+    raw = load_raw(params_path)
+    systems = raw.get("systems") if isinstance(raw, dict) else None
+    blocks = raw.get("control") if isinstance(raw, dict) else None
+    if not isinstance(blocks, dict) or not isinstance(systems, dict):
+        return {}
+    return {name: block["entry"] for name, block in blocks.items()
+            if isinstance(block, dict) and block.get("entry") in systems}
+
+
+def texts(root: Path, systems: Mapping[str, str],
+          controls: Mapping[str, str] | None = None) -> dict[str, str]:
     """Each digest file's name (``train-peg.json``) -> its text, for the package at
-    ``root`` and a study of entries ``systems``."""
+    ``root`` and a study of entries ``systems`` and control blocks ``controls`` (name ->
+    entry)."""
     package = Package(root)
     out = {}
-    for family in families(package, systems):
+    for family in families(package, systems, controls):
         out[f"{family.name}.json"] = family_text(family, digest(root, files_of(package, family)))
     return out
 
@@ -227,7 +257,7 @@ def run(out: Path, params_path: Path, root: Path | None = None) -> dict[str, int
     from koopcli.io.store import write_folder_atomic
 
     root = package_root() if root is None else root
-    written = texts(root, study_systems(params_path))
+    written = texts(root, study_systems(params_path), study_controls(params_path))
     write_folder_atomic(out, written)
     return {name.removesuffix(".json"): len(json.loads(text)["files"])
             for name, text in written.items()}

@@ -5,8 +5,9 @@ Each stage module states, beside its ``run``, the dotted params keys it reads::
     PARAMS_KEYS = ("seed", "train.{entry}.stride", "train.{entry}.{model}")
     UPSTREAM_KEYS = ("systems.{entry}", "simulate.{entry}")
 
-``{entry}``, ``{model}`` and ``{base}`` (the model a refinement starts from, else the model)
-are filled per stage instance. ``PARAMS_KEYS`` are the keys the stage's result depends on:
+``{entry}``, ``{model}``, ``{base}`` (the model a refinement starts from, else the model)
+and ``{control}`` (a control block's name; its ``{entry}`` is the entry the block names) are
+filled per stage instance. ``PARAMS_KEYS`` are the keys the stage's result depends on:
 ``koop digest-params`` writes their values to ``data/params/<stage>.json``, the file the
 stage's DVC entry depends on (``koopcli.stages.params_digest`` reads the declarations from
 the modules' source, so the table DVC acts on is this one). ``UPSTREAM_KEYS`` are read only
@@ -70,7 +71,7 @@ class Declaration:
 FALLBACK: dict[str, Declaration] = {
     "control": Declaration(
         ("seed", "systems.{entry}", "models", "rbf_models", "multistep", "bilinear",
-         "simulate.{entry}", "train.{entry}", "control.{entry}"), (),
+         "simulate.{entry}", "train.{entry}", "control.{control}"), (),
         "FALLBACK['control'] in koopcli.stages.contract (or PARAMS_KEYS in "
         "koopcli.stages.control)"),
 }
@@ -112,49 +113,65 @@ def declaration(kind: str) -> Declaration:
     raise LookupError(f"{module} declares no PARAMS_KEYS; add them beside its run")
 
 
-def fields(entry: str | None = None, model: str | None = None) -> dict[str, str]:
-    """The template fields of one stage instance: ``{entry}``, ``{model}``, ``{base}``."""
+def fields(entry: str | None = None, model: str | None = None, control: str | None = None
+           ) -> dict[str, str]:
+    """The template fields of one stage instance: ``{entry}``, ``{model}``, ``{base}``,
+    ``{control}``."""
     base = ""
     if model is not None:
         from koopcli.models import MODELS
 
         spec = MODELS.get(model)
         base = (spec.refines if spec is not None and spec.refines else model)
-    return {"entry": entry or "", "model": model or "", "base": base}
+    return {"entry": entry or "", "model": model or "", "base": base,
+            "control": control or ""}
+
+
+def control_entry(raw: Any, control: str) -> str | None:
+    """The study entry control block ``control`` names in the params file as loaded
+    (``raw``), or ``None`` where it names none (validation says why)."""
+    blocks = raw.get("control") if isinstance(raw, dict) else None
+    block = blocks.get(control) if isinstance(blocks, dict) else None
+    entry = block.get("entry") if isinstance(block, dict) else None
+    return entry if isinstance(entry, str) else None
 
 
 def scope(params: Any, declared: Declaration, owner: str, entry: str | None = None,
-          model: str | None = None) -> Any:
-    """``params`` restricted to ``declared`` filled for ``entry`` and ``model``."""
+          model: str | None = None, control: str | None = None) -> Any:
+    """``params`` restricted to ``declared`` filled for ``entry``, ``model`` and
+    ``control``."""
     from koopcli.params import ScopedParams
 
-    filled = declared.filled(fields(entry, model))
+    filled = declared.filled(fields(entry, model, control))
     return ScopedParams(params, filled.keys, owner, filled.upstream)
 
 
 def validate(declared: Declaration, params_path: Path, entry: str | None = None,
-             model: str | None = None) -> Any:
-    """``params_path`` validated as far as ``declared`` (filled for ``entry`` and ``model``)
-    reaches: the top level and those blocks (:func:`koopcli.params.parse_params`)."""
+             model: str | None = None, control: str | None = None) -> Any:
+    """``params_path`` validated as far as ``declared`` (filled for ``entry``, ``model`` and
+    ``control``) reaches: the top level and those blocks
+    (:func:`koopcli.params.parse_params`)."""
     from koopcli.params import load_params
 
-    filled = declared.filled(fields(entry, model))
+    filled = declared.filled(fields(entry, model, control))
     return load_params(params_path, keys=(*filled.keys, *filled.upstream))
 
 
-def load(kind: str, params_path: Path, entry: str | None = None, model: str | None = None
-         ) -> Any:
+def load(kind: str, params_path: Path, entry: str | None = None, model: str | None = None,
+         control: str | None = None) -> Any:
     """Validate ``params_path`` as far as stage kind ``kind`` reads it and hand back the
     scoped view (what the CLI passes to a stage's ``run``)."""
     declared = declaration(kind)
-    return scope(validate(declared, params_path, entry, model), declared, declared.where,
-                 entry, model)
+    return scope(validate(declared, params_path, entry, model, control), declared,
+                 declared.where, entry, model, control)
 
 
 def takes_params(keys: tuple[str, ...], upstream: tuple[str, ...] = ()) -> Callable[[F], F]:
-    """Decorate a stage's ``run(params, entry, model, ...)``: the first argument becomes the
-    view of ``keys`` (filled from the call's ``entry`` and ``model`` arguments), whoever
-    calls it, so a read outside the declaration fails in every test that runs the stage."""
+    """Decorate a stage's ``run(params, entry, model, ...)`` (or ``run(params, control,
+    ...)``): the first argument becomes the view of ``keys`` (filled from the call's
+    ``entry``, ``model`` and ``control`` arguments; a control block's entry is the one it
+    names), whoever calls it, so a read outside the declaration fails in every test that
+    runs the stage."""
 
     def decorate(run: F) -> F:
         signature = inspect.signature(run)
@@ -166,8 +183,11 @@ def takes_params(keys: tuple[str, ...], upstream: tuple[str, ...] = ()) -> Calla
             bound = signature.bind(*args, **kwargs)
             first = next(iter(signature.parameters))
             values = bound.arguments
-            values[first] = scope(values[first], declared, where, values.get("entry"),
-                                  values.get("model"))
+            entry, control = values.get("entry"), values.get("control")
+            if entry is None and control is not None:
+                entry = values[first].control_entry(control)
+            values[first] = scope(values[first], declared, where, entry,
+                                  values.get("model"), control)
             return run(*bound.args, **bound.kwargs)
 
         return wrapper  # type: ignore[return-value]

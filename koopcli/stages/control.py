@@ -1,22 +1,24 @@
-"""Stage ``control``: every controller of the entry's control task in closed loop on the true
+"""Stage ``control``: every controller of a control block's task in closed loop on the true
 simulator, on the same held-out tasks.
 
-For one study entry whose trajectories record inputs (``simulate.<entry>.excitation``),
-params ``control.<entry>``:
+A control block ``control.<name>`` names the study ``entry`` it runs on (whose trajectories
+record inputs, ``simulate.<entry>.excitation``) and its ``task``; one entry may carry several
+blocks (the peg's insertion in flight and decided in contact). For block ``name``:
 
-1. the task ``control.<entry>.task`` (:data:`koopcli.systems.TASKS`, provided by the entry's
-   system: the block's tracking, the peg's insertion), checked against the entry;
-2. the Koopman models ``control.<entry>.models`` as the train stage fitted them on the
-   entry's excitation (``data/<entry>/models/<name>.zarr``, member 0; refused if stale or
+1. the task ``control.<name>.task`` (:data:`koopcli.systems.TASKS`, provided by the entry's
+   system: the block's tracking, the peg's insertions), checked against the entry;
+2. the Koopman models ``control.<name>.models`` as the train stage fitted them on the
+   entry's excitation (``data/<entry>/models/<model>.zarr``, member 0; refused if stale or
    without ``B``);
 3. :func:`koopcli.control.runner.run_task`: each model's open-loop error on the validation
    runs with their recorded inputs, the held-out and tuning tasks, the tuning, every
    controller of :data:`koopcli.control.controllers.CONTROLLERS` on the same held-out tasks
    at the models' step, and the paired comparisons.
 
-Writes ``data/<entry>/control/<controller>.zarr`` (the task's arrays; byte-stable, no wall
-times), ``data/<entry>/control_metrics.json`` (validated against the task's schema, no wall
-times) and the solve times to the timing file, outside DVC's outputs.
+Writes ``data/<name>/control/<controller>.zarr`` (the task's arrays; byte-stable, no wall
+times), ``data/<name>/control_metrics.json`` (validated against the task's schema, no wall
+times) and the solve times to the timing file, outside DVC's outputs. A block named after
+its entry (``control.peg_u: {entry: peg_u}``) writes beside the entry's own artefacts.
 """
 
 from __future__ import annotations
@@ -52,53 +54,58 @@ from koopcli.stages.freshness import check_model, check_trajectories
 from koopcli.systems import get_system, get_task
 
 PARAMS_KEYS = ("seed", "systems.{entry}", "models", "rbf_models", "multistep", "bilinear",
-               "simulate.{entry}", "train.{entry}", "control.{entry}")
-"""The params keys ``run`` reads (``koopcli.stages.contract``): the task's block, the
-entry's system and simulation (the plant and its tasks), the study's model lists (the
-task's models must be the entry's), and the entry's training params (the stride sets the
-control interval; each model artefact is checked current against its block)."""
+               "simulate.{entry}", "train.{entry}", "control.{control}")
+"""The params keys ``run`` reads (``koopcli.stages.contract``; ``{control}`` is the block's
+name, ``{entry}`` the entry it names): the task's block, the entry's system and simulation
+(the plant and its tasks), the study's model lists (the task's models must be the entry's),
+and the entry's training params (the stride sets the control interval; each model artefact
+is checked current against its block)."""
 
 # --- inputs ------------------------------------------------------------------------------
 
 
-def task_for(params: Params, entry: str) -> tuple[type[ControlTask], Any, Any]:
-    """The task class of ``control.<entry>``, its params and the entry's system, checked to
-    fit together: the task runs on the entry's system, the entry records inputs, the task
+def task_for(params: Params, name: str) -> tuple[type[ControlTask], Any, Any]:
+    """The task class of control block ``name``, its params and its entry's system, checked
+    to fit together: the task runs on the entry's system, the entry records inputs, the task
     accepts the system's params, and every model is one of the entry's."""
-    cfg = params.control(entry)
+    cfg = params.control(name)
+    entry = params.control_entry(name)
     task = get_task(cfg.task)
     module = params.module(entry)
     if task.system != module:
-        raise ParamsError(f"control.{entry}.task: {cfg.task!r} needs a {task.system} entry, "
-                          f"not {module!r}")
+        raise ParamsError(f"control.{name}.task: {cfg.task!r} needs a {task.system} entry, "
+                          f"not {module!r} ({entry})")
     sim = params.simulation(entry)
     if sim.excitation is None:
-        raise ParamsError(f"control.{entry}: simulate.{entry} records no inputs; add "
+        raise ParamsError(f"control.{name}: simulate.{entry} records no inputs; add "
                           f"simulate.{entry}.excitation so the models learn a B")
     system = get_system(module)(sim)
-    task.check(cfg, system, entry)
-    for name in cfg.models:
-        if name not in params.models_of(entry):
-            raise ParamsError(f"control.{entry}.models: {name!r} is not a model of the entry "
+    task.check(cfg, system, name)
+    for model in cfg.models:
+        if model not in params.models_of(entry):
+            raise ParamsError(f"control.{name}.models: {model!r} is not a model of {entry} "
                               f"({', '.join(params.models_of(entry))})")
     return task, cfg, system
 
 
 def load_models(params: Params, entry: str, cfg: Any, data_dir: Path, data: TrajectorySet,
-                system: Any) -> tuple[dict[str, LinearKoopman], dict[str, str]]:
-    """Member 0 of each of ``cfg.models``, checked current for the trajectories ``data``,
-    to have an input matrix and to take the system's inputs; and each model artefact's
-    fingerprint."""
+                system: Any, block: str | None = None
+                ) -> tuple[dict[str, LinearKoopman], dict[str, str]]:
+    """Member 0 of each of ``cfg.models`` of ``entry``, checked current for the trajectories
+    ``data``, to have an input matrix and to take the system's inputs; and each model
+    artefact's fingerprint. ``block``: the control block's name in messages (default the
+    entry)."""
+    where = f"control.{block or entry}.models"
     out, fingerprints = {}, {}
     for name in cfg.models:
         loaded = read_model(model_path(data_dir, entry, name), entry, name)
         check_model(params, entry, name, loaded, data)
         member = loaded.members[0]
         if not isinstance(member, LinearKoopman) or member.B is None:
-            raise ParamsError(f"control.{entry}.models: {name!r} has no input matrix B "
+            raise ParamsError(f"{where}: {name!r} has no input matrix B "
                               "(a yardstick that ignores the input); name a Koopman model")
         if member.n_input != system.n_input:
-            raise ParamsError(f"control.{entry}.models: {name!r} has {member.n_input} inputs; "
+            raise ParamsError(f"{where}: {name!r} has {member.n_input} inputs; "
                               f"the {system.name} takes ({', '.join(system.input_names)})")
         out[name] = member
         fingerprints[name] = str(loaded.attrs["fingerprint"])
@@ -128,27 +135,31 @@ def _one_blas_thread(fn: Any) -> Any:
 @_one_blas_thread
 def run(
     params: Params,
-    entry: str,
+    control: str,
     data_dir: Path,
     out_dir: Path,
     metrics_out: Path,
     timing: Path,
 ) -> dict[str, Any]:
-    """Control runs of study entry ``entry`` on its trained models under ``data_dir``.
+    """Control runs of control block ``control`` on its entry's trained models under
+    ``data_dir``.
 
     Returns ``metrics`` (what ``control_metrics.json`` holds), ``results`` (the same, typed:
     the task's ``Results``; ``results.headline(solve_times)`` is one line per controller),
     ``solve_times`` and ``walls`` (what the timing file holds)."""
-    task_class, cfg, system = task_for(params, entry)
+    task_class, cfg, system = task_for(params, control)
+    entry = params.control_entry(control)
     data = read_trajectories(trajectories_path(data_dir, entry), entry)
     check_trajectories(params, entry, data)
     stride = params.stride(entry)
     dt = float(data.attrs["dt"]) * stride
     if cfg.run_duration < 2 * dt:
-        raise ParamsError(f"control.{entry}.run_duration: {cfg.run_duration} s holds fewer "
+        raise ParamsError(f"control.{control}.run_duration: {cfg.run_duration} s holds fewer "
                           f"than 2 control intervals of {dt:g} s")
-    models, model_fps = load_models(params, entry, cfg, data_dir, data, system)
-    task = task_class(cfg, system, dt=dt, entry=entry, streams=Streams(params.seed, entry),
+    models, model_fps = load_models(params, entry, cfg, data_dir, data, system, control)
+    # the held-out tasks of a block named after its entry draw from the entry's streams, as
+    # they always have; another block on the entry draws from its own
+    task = task_class(cfg, system, dt=dt, entry=control, streams=Streams(params.seed, control),
                       stride=stride)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -158,8 +169,9 @@ def run(
         raise ParamsError(f"train.{entry}.stride: {exc}") from None
     inputs = {"trajectories": data.fingerprint,
               **{f"model:{n}": fp for n, fp in model_fps.items()}}
+    named = () if control == entry else (control,)  # a block named after its entry: as before
     fp = fingerprint("control", params.seed, entry, dump(cfg), dump(params.simulation(entry)),
-                     stride, inputs)
+                     stride, inputs, *named)
     provenance = {"entry": entry, "params": dump(cfg), "seed": params.seed, "inputs": inputs,
                   "fingerprint": fp}
 
@@ -171,7 +183,7 @@ def run(
                     finite=False)  # a run holds NaN after it stopped or its plant failed
 
     outcome = run_task(task, models, Validation(val.x, val.u, val.t), write=write,
-                       say=lambda line: say(f"control {entry}: {line}"))
+                       say=lambda line: say(f"control {control}: {line}"))
     metrics = json_safe(provenance | outcome.metrics)
     results = task_class.Results.model_validate(metrics)  # the schema is the contract
     write_file_atomic(metrics_out, json.dumps(metrics, indent=1, sort_keys=True) + "\n")

@@ -11,8 +11,8 @@ what reads its artefact, nothing else.
 Which keys a stage reads is its module's own declaration, ``PARAMS_KEYS`` beside its ``run``
 (``koopcli.stages.contract``; read here from the modules' source, so this stage imports no
 stage), the same keys the stage is handed and may read: :data:`STAGE_KEYS` is derived from
-them. ``{entry}``, ``{model}`` and ``{base}`` are filled per stage instance. Values are
-those of the file with its YAML merge keys resolved, as DVC reads them, so a variant
+them. ``{entry}``, ``{model}``, ``{base}`` and ``{control}`` are filled per stage instance.
+Values are those of the file with its YAML merge keys resolved, as DVC reads them, so a variant
 (``peg_u: <<: *peg``) reruns when its base changes. A key the file leaves out (its code
 default applies) is absent from the slice, except a model block: an absent
 ``train.<entry>.<model>`` is its defaults, as ``{}`` is, and slices as ``{}``.
@@ -42,7 +42,8 @@ DECLARING: tuple[str, ...] = tuple(STAGE_MODULES[kind] for kind in DVC_KINDS)
 
 def slice_name(kind: str, entry: str | None = None, model: str | None = None) -> str:
     """The file stem of one stage instance's slice: ``report``, ``simulate-peg``,
-    ``train-peg-rbf_ms`` (dvc.yaml names the same file for that stage)."""
+    ``train-peg-rbf_ms``, ``control-peg_u_contact`` (a control block's name in place of the
+    entry; dvc.yaml names the same file for that stage)."""
     return "-".join(part for part in (kind, entry, model) if part is not None)
 
 
@@ -50,10 +51,12 @@ def stage_instances(top: TopLevel) -> dict[str, tuple[str, dict[str, str]]]:
     """Every stage instance of the study: its slice name -> (kind, the fields of its keys)."""
     out: dict[str, tuple[str, dict[str, str]]] = {}
 
-    def add(kind: str, entry: str | None = None, model: str | None = None) -> None:
+    def add(kind: str, entry: str | None = None, model: str | None = None,
+            control: str | None = None) -> None:
         base = (MODELS[model].refines or model) if model is not None else ""
-        fields = {"entry": entry or "", "model": model or "", "base": base}
-        out[slice_name(kind, entry, model)] = (kind, fields)
+        fields = {"entry": entry or "", "model": model or "", "base": base,
+                  "control": control or ""}
+        out[slice_name(kind, control or entry, model)] = (kind, fields)
 
     for entry in top.systems:
         add("simulate", entry)
@@ -62,8 +65,8 @@ def stage_instances(top: TopLevel) -> dict[str, tuple[str, dict[str, str]]]:
         for model in top.entry_models(entry):
             add("train", entry, model)
         add("evaluate", entry)
-    for entry in top.control:
-        add("control", entry)
+    for name, block in top.control.items():  # one per control block, on the entry it names
+        add("control", block.get("entry"), control=name)
     add("report")
     return out
 

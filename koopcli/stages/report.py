@@ -372,11 +372,13 @@ def run(params: Params, data_dir: Path, out_dir: Path) -> list[Path]:
             doc.paragraph(loaded)
         else:
             evidence.append(_entry_section(doc, loaded, data_dir))
-        if entry in params.top.control:
+        for name in params.top.control:  # each control block on this entry, in order
+            if params.control_entry(name) != entry:
+                continue
             index = len(doc.blocks)
-            control_section(doc, params, data_dir, entry)
+            control_section(doc, params, data_dir, name)
             for anchor in doc.anchors_since(index)[:1]:
-                controls[entry] = anchor
+                controls[name] = anchor
     _sweeps(doc, data_dir, list(params.systems))
     doc.heading("Models of the study", anchor="models")
     doc.paragraph(f"Entries: {', '.join(f'{k} (system {v})' for k, v in params.systems.items())}"

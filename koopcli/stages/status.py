@@ -165,7 +165,8 @@ def plan(root: Path, params_path: Path, pipeline: Pipeline | None = None,
         slices = params_digest.slices(raw, parse_params(raw, str(params_path)).top)
     if digests is None:
         digests = code_digest.texts(code_digest.package_root(root),
-                                    code_digest.study_systems(params_path))
+                                    code_digest.study_systems(params_path),
+                                    code_digest.study_controls(params_path))
     pipeline = pipeline or dvc_pipeline(root)
     params_dir, code_dir = (root / data_dir / "params"), (root / data_dir / "code")
     old_slices, old_digests = _on_disk(params_dir), _on_disk(code_dir)

@@ -33,12 +33,13 @@ MODULES: Registry[type[System]] = SYSTEMS | RECORDED
 TASKS: Registry[type[ControlTask]] = Registry({
     "block": "koopcli.systems.block.tracking:TrackingTask",
     "peg": "koopcli.systems.peg.insertion:InsertionTask",
+    "peg_contact": "koopcli.systems.peg.contact_task:ContactTask",
 })
-"""Control tasks by name (``control.<entry>.task``); each class names the system module it
+"""Control tasks by name (``control.<name>.task``); each class names the system module it
 runs on (``ControlTask.system``). Its module is imported to validate the params, so it keeps
 its plant and planners in modules it imports where it uses them."""
 
-TASK_SYSTEMS: dict[str, str] = {"block": "block", "peg": "peg"}
+TASK_SYSTEMS: dict[str, str] = {"block": "block", "peg": "peg", "peg_contact": "peg"}
 """Control task -> the system module it runs on (its class's ``system``, which a test holds
 to this), known without importing the task: a block without ``task`` takes its system's
 first."""

@@ -86,8 +86,9 @@ def run_lockstep(
         x[idx, k + 1] = nxt
         force[idx, k] = f
         n_run[idx] = k + 1
+        done = task.inserted(nxt) if stop_inserted else np.zeros(idx.size, bool)
         for j, i in enumerate(idx):
-            if failed[i] or (stop_inserted and task.inserted(nxt[j:j + 1])[0]):
+            if failed[i] or done[j]:
                 active[i] = False
     return [PegRun(x[i], u[i], force[i], solve[i], int(n_run[i]),
                    task.outcome(x[i, : n_run[i] + 1], bool(failed[i])), int(not_solved[i]),

@@ -1,4 +1,4 @@
-"""The peg's insertion task (``control.<entry>.task: peg``): guide the peg into the hole
+"""The peg's insertion task (``control.<name>.task: peg``): guide the peg into the hole
 through contact, in closed loop on the true simulator.
 
 For a peg entry whose drops record inputs (``simulate.<entry>.excitation``): held-out
@@ -191,7 +191,8 @@ class InsertionTask(ControlTask):
             if cfg.u_max[i] > exc.u_max[i] * (1 + 1e-12):
                 raise ParamsError(f"control.{entry}.u_max: |{name}| <= {cfg.u_max[i]} N "
                                   f"exceeds the excitation bound {exc.u_max[i]} N the models "
-                                  f"learned from (simulate.{entry}.excitation.u_max)")
+                                  "learned from (the entry's simulate.<entry>.excitation."
+                                  "u_max)")
 
     def __init__(self, cfg: Any, system: Any, *, dt: float, entry: str, streams: Streams,
                  stride: int = 1) -> None:
@@ -331,3 +332,10 @@ class InsertionTask(ControlTask):
         from koopcli.systems.peg.insertion_report import section
 
         return section(results, runs, times)
+
+    @classmethod
+    def contrast(cls, results: Any, runs: Mapping[str, Mapping[str, np.ndarray]],
+                 better: str, worse: str, tasks: Sequence[int]) -> list[Item]:
+        from koopcli.systems.peg.insertion_report import contrast
+
+        return contrast(results, runs, better, worse, tasks)

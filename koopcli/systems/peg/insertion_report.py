@@ -6,7 +6,7 @@ the task against the numbers and where each controller fails."""
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import matplotlib.pyplot as plt
@@ -212,18 +212,47 @@ def goal_sentences(m: InsertionResults, times: Mapping[str, Mapping[str, Any]]) 
     return out
 
 
-def section(m: InsertionResults, runs: Mapping[str, Mapping[str, np.ndarray]],
-            times: Mapping[str, Mapping[str, Any]]) -> list[Item]:
-    """The peg's insertion results: text, success table, traces, solve times, failures."""
-    p, names, labels = m.params, m.order, m.labels()
+def contrast(m: InsertionResults, runs: Mapping[str, Mapping[str, np.ndarray]],
+             better: str, worse: str, tasks: Sequence[int]) -> list[Item]:
+    """The held-out ``tasks`` where Koopman MPC ``better`` (on a more accurate model) fails and
+    ``worse`` succeeds: how each starts and ends, and the paths over the geometry (the ceiling
+    planner's too, where it ran them)."""
+    labels, colours = m.labels(), m.colours()
+    per = {n: {t.task: t for t in m.controllers[n].per_task} for n in (better, worse)}
+
+    def line(i: int) -> str:
+        s, a = m.tasks[i].start, per[better][i]
+        tilt = "n/a" if a.final_tilt_deg is None else f"{a.final_tilt_deg:.1f} deg"
+        top = "n/a" if a.max_tilt_deg is None else f"{a.max_tilt_deg:.1f} deg"
+        return (f"task {i} (x {s[0] * 1e3:+.1f} mm, tilt {math.degrees(s[2]):+.1f} deg): "
+                f"{a.outcome}, final tilt {tilt}, largest {top}")
+
     ceiling = m.ceiling()
+    names = [better, worse] + ([ceiling] if ceiling is not None and ceiling in runs else [])
+    shown = [i for i in tasks if all(np.any(runs[n]["task"] == i) for n in (better, worse))][:3]
+    items: list[Item] = [Paragraph(
+        f"{labels[better]} fails {len(tasks)} task(s) that {labels[worse]} succeeds on: "
+        + "; ".join(line(i) for i in tasks[:8]) + (" ..." if len(tasks) > 8 else "") + ".")]
+    if shown:
+        items.append(FigureItem(
+            traces_figure({n: runs[n] for n in names}, labels, colours, shown, m.geometry),
+            f"Path of the peg's bottom centre over the chamfer and the hole on tasks where "
+            f"{labels[better]} fails and {labels[worse]} succeeds; the outline is each peg's "
+            "last pose."))
+    return items
+
+
+def intro(m: InsertionResults) -> str:
+    """The insertion in flight: the task, its controllers and each model's open-loop
+    error."""
+    p = m.params
     plans = "; ".join(
         f"{model} (lifted size {info.n_lift}): "
         f"{(info.open_loop.rms_x_to_horizon_m or math.nan) * 1e3:.2f} mm RMS lateral error "
         f"over the horizon" for model, info in m.models.items())
     pd = m.pd
     everywhere = len(m.ref_tasks) == len(m.tasks)
-    items: list[Item] = [Paragraph(
+    return (
         f"Guide the peg into the hole, in closed loop on the true simulator, from "
         f"{len(m.tasks)} held-out starts: lateral offset |x| in "
         f"[{p['start_offset'][0] * 1e3:g}, {p['start_offset'][1] * 1e3:g}] mm (the chamfer "
@@ -249,7 +278,20 @@ def section(m: InsertionResults, runs: Mapping[str, Mapping[str, np.ndarray]],
            f"on the first {len(m.ref_tasks)} tasks (its cost forbids all of them in the "
            "study's budget); every controller is also scored on that subset. ")
         + f"Open-loop lateral error under the recorded forces of the {m.n_val_runs} "
-        f"validation drops: {plans}.")]
+        f"validation drops: {plans}.")
+
+
+def section(m: InsertionResults, runs: Mapping[str, Mapping[str, np.ndarray]],
+            times: Mapping[str, Mapping[str, Any]],
+            describe: Callable[[InsertionResults], str] = intro,
+            goals: Callable[[InsertionResults, Mapping[str, Mapping[str, Any]]], list[str]]
+            | None = None) -> list[Item]:
+    """The peg's insertion results: text (``describe``), success table, traces, solve
+    times, goals (``goals``, default :func:`goal_sentences`), failures."""
+    p, names, labels = m.params, m.order, m.labels()
+    ceiling = m.ceiling()
+    everywhere = len(m.ref_tasks) == len(m.tasks)
+    items: list[Item] = [Paragraph(describe(m))]
     conf = f"{m.confidence:.0%}"
     rows = []
     for subset in ("all",) if everywhere else ("all", "ref"):
@@ -295,5 +337,5 @@ def section(m: InsertionResults, runs: Mapping[str, Mapping[str, np.ndarray]],
             f"step, its replans spread over the steps they serve: {_ms(ref)} ms on "
             f"{p['ref_samples']} rollouts in parallel on the numba threads): Koopman MPC "
             f"takes {ratios} less."))
-    items += [Paragraph(s) for s in goal_sentences(m, times) + failure_sentences(m)]
+    items += [Paragraph(s) for s in (goals or goal_sentences)(m, times) + failure_sentences(m)]
     return items

@@ -1,5 +1,6 @@
-"""The rules of a peg insertion in closed loop: the reference pose, success, the outcome of a
-run (inserted, wedged, late, missed) and the start states of the tasks.
+"""The rules of a peg insertion in closed loop: the reference pose, success (also upright:
+:class:`UprightRules`), the outcome of a run (inserted, wedged, late, missed) and the start
+states of the tasks (above the hole, or on the chamfer).
 
 The peg state is ``[x, y, theta, xdot, ydot, thetadot]`` (m, m, rad, m/s, m/s, rad/s), the
 hole axis is ``x = 0`` and the top surface ``y = 0``.
@@ -7,6 +8,7 @@ hole axis is ``x = 0`` and the top surface ``y = 0``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -66,6 +68,20 @@ class InsertionRules:
         return "late"
 
 
+@dataclass(frozen=True)
+class UprightRules(InsertionRules):
+    """An insertion that counts only upright: the depth and the walls of
+    :class:`InsertionRules`, and ``|tilt| <= tilt_tol`` (rad) at the same time."""
+
+    tilt_tol: float = math.inf
+    """largest |tilt| at the insertion depth that counts, rad."""
+
+    def inserted(self, x: np.ndarray) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x, float))
+        upright = np.abs(np.where(np.isfinite(x[:, 2]), x[:, 2], np.inf)) <= self.tilt_tol
+        return super().inserted(x) & upright
+
+
 def draw_starts(
     geometry: PegGeometry,
     n: int,
@@ -101,4 +117,56 @@ def draw_starts(
         if gap_lower_bound(g, out[i]) <= 0.0:
             raise ValueError(f"start {i} {out[i].tolist()} touches the hole; raise the "
                              "start height")
+    return out
+
+
+def draw_on_chamfer(
+    geometry: PegGeometry,
+    n: int,
+    rng: np.random.Generator,
+    fraction: tuple[float, float],
+    gap: tuple[float, float],
+    tilt: tuple[float, float],
+    xdot: tuple[float, float],
+    ydot: tuple[float, float],
+    thetadot: tuple[float, float],
+    lift_step: float = 5e-5,
+) -> np.ndarray:
+    """``n`` start states (n, 6) with the lower bottom corner on one of the two chamfers.
+
+    The side alternates (left first: x < 0, then right). Where along the chamfer is
+    stratified over ``fraction`` (0 at C, the hole edge, 1 at A, the top of the chamfer;
+    one draw per equal slice, slices shuffled); the corner on that side sits ``gap`` (m,
+    uniform) above the chamfer surface; ``|tilt|`` is uniform in ``tilt`` (rad, sign a fair
+    coin), as are the speeds in their ranges (m/s) and ``|thetadot|`` in ``thetadot``
+    (rad/s, sign a fair coin). A start whose peg would touch elsewhere (a side on the
+    rounding at C, for a tilt towards the hole with the corner near C) is raised by
+    ``lift_step`` (m) until clear: every start is out of contact, its corner within
+    ``gap`` of the chamfer above a fraction of about 0.3 (within 2 mm below).
+    """
+    from koopcli.systems.peg.contact import gap_lower_bound
+
+    side = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)
+    strata = rng.permutation((np.arange(n) + rng.uniform(size=n)) / max(n, 1))
+    frac = fraction[0] + (fraction[1] - fraction[0]) * strata
+    theta = rng.choice(np.array([-1.0, 1.0]), size=n) * rng.uniform(*tilt, size=n)
+    h = rng.uniform(*gap, size=n)
+    x_land = side * (geometry.half_hole + frac * geometry.chamfer_width)
+    # the chamfer surface at that point, then straight up by the gap (the surface normal
+    # differs by the chamfer angle: a gap of 0 touches)
+    y_land = -(1.0 - frac) * geometry.chamfer_depth + h
+    bx = side * 0.5 * geometry.peg_width
+    by = -0.5 * geometry.peg_length
+    c, s = np.cos(theta), np.sin(theta)
+    out = np.zeros((n, 6))
+    out[:, 0] = x_land - (c * bx - s * by)
+    out[:, 1] = y_land - (s * bx + c * by)
+    out[:, 2] = theta
+    out[:, 3] = rng.uniform(*xdot, size=n)
+    out[:, 4] = rng.uniform(*ydot, size=n)
+    out[:, 5] = rng.choice(np.array([-1.0, 1.0]), size=n) * rng.uniform(*thetadot, size=n)
+    g = geometry.as_array()
+    for i in range(n):
+        while gap_lower_bound(g, out[i]) <= 0.0:
+            out[i, 1] += lift_step
     return out

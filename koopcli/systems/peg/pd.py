@@ -72,3 +72,28 @@ def tune_pd(plant: PegPlant, rules: InsertionRules, starts: np.ndarray, n_steps:
     assert chosen is not None and best is not None
     return chosen, {"n_inserted": -int(best[0]), "n_tasks": len(starts),
                     "mean_time_to_insert_s": best[1] if math.isfinite(best[1]) else None}
+
+
+def tune_pd_lockstep(plant: PegPlant, rules: InsertionRules, starts: np.ndarray,
+                     n_steps: int, dt: float, u_max: np.ndarray, kp: Sequence[float],
+                     kd: Sequence[float], k_theta: Sequence[float], fy: Sequence[float]
+                     ) -> tuple[PDGains, dict[str, Any]]:
+    """:func:`tune_pd` with every grid point on every training start stepped on the plant
+    together (one run per pair, one parallel integration per step): the same choice, a
+    fraction of the wall time."""
+    grid = [PDGains(p, d, th, f) for p, d, th, f in itertools.product(kp, kd, k_theta, fy)]
+    n = len(starts)
+    controllers = [CompliantPD(g, u_max) for g in grid for _ in range(n)]
+    runs = run_lockstep(plant, controllers, np.tile(starts, (len(grid), 1)), rules, n_steps)
+    best: tuple[float, float] | None = None
+    chosen = None
+    for j, gains in enumerate(grid):
+        per = [run_metrics(r, dt, u_max) for r in runs[j * n:(j + 1) * n]]
+        k = sum(m["success"] for m in per)
+        tti = [m["time_to_insert_s"] for m in per if m["success"]]
+        key = (-k, float(np.mean(tti)) if tti else math.inf)
+        if best is None or key < best:
+            best, chosen = key, gains
+    assert chosen is not None and best is not None
+    return chosen, {"n_inserted": -int(best[0]), "n_tasks": n,
+                    "mean_time_to_insert_s": best[1] if math.isfinite(best[1]) else None}
