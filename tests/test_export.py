@@ -1,7 +1,7 @@
 """The fitted models in your own code: ``koopcli.load_model`` and ``koop export``.
 
 A tiny block study (with and without a recorded input) is trained through the CLI; the
-exported NPZ and JSON files are rolled out by the README's plain-numpy block and must give
+exported NPZ and JSON files are rolled out by docs/export.md's plain-numpy block and must give
 koop's own rollout. Lifts and operators the tiny study has no model for (an encoder, a
 bilinear ``N``) are exported from models the tests build.
 """
@@ -27,26 +27,26 @@ from koopcli.stages import export as stage
 
 from .conftest import koop, write_params
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+GUIDE = Path(__file__).resolve().parents[1] / "docs" / "export.md"
 
 MODELS = ["freeze", "dmd", "knn", "poly"]
 RBF_MODELS = ["rbf"]
 
 
 def example(name: str) -> str:
-    """The README code block that follows ``<!-- example: name -->``."""
-    text = README.read_text()
+    """The docs/export.md code block that follows ``<!-- example: name -->``."""
+    text = GUIDE.read_text()
     match = re.search(rf"<!-- example: {re.escape(name)} -->\n```python\n(.*?)```", text,
                       re.S)
-    assert match, f"README has no example {name!r}"
+    assert match, f"docs/export.md has no example {name!r}"
     return match.group(1)
 
 
 def plain_rollout(exported: Path, x0: np.ndarray, n_steps: int,
                   u: np.ndarray | None = None) -> tuple[dict[str, Any], np.ndarray]:
-    """Run the README's plain-numpy block on ``exported``; its meta and rollout."""
+    """Run docs/export.md's plain-numpy block on ``exported``; its meta and rollout."""
     scope: dict[str, Any] = {"exported": exported, "x0": x0, "n_steps": n_steps, "u": u}
-    exec(compile(example("numpy-rollout"), "README.md", "exec"), scope)  # noqa: S102
+    exec(compile(example("numpy-rollout"), "docs/export.md", "exec"), scope)  # noqa: S102
     return scope["meta"], scope["x_plain"]
 
 
@@ -147,7 +147,7 @@ def test_load_model_errors_name_the_path(study: tuple[Path, Path], tmp_path: Pat
         koopcli.load_model(data / "block" / "trajectories.zarr")
 
 
-# --- koop export: the README's plain numpy reproduces koop's rollout -------------------
+# --- koop export: docs/export.md's plain numpy reproduces koop's rollout -------------------
 
 
 @pytest.mark.parametrize("fmt", ["npz", "json"])

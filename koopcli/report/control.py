@@ -311,9 +311,20 @@ def accuracy(doc: Document, m: ControlResults, task: Any,
 
 def _discordant(m: ControlResults, a: str, b: str) -> list[int]:
     """The tasks both ran where ``a`` fails and ``b`` succeeds, in task order."""
-    sa = {t.task: t.success for t in m.controllers[a].per_task}
-    sb = {t.task: t.success for t in m.controllers[b].per_task}
+    sa, sb = _successes(m, a), _successes(m, b)
     return sorted(i for i in sa if i in sb and not sa[i] and sb[i])
+
+
+def _successes(m: ControlResults, name: str) -> dict[int, bool]:
+    """Held-out task -> success of controller ``name``: by each record's ``task`` where the
+    task's schema records it (the peg's), else by position for a controller that ran every
+    task (the block's); {} where neither says which tasks it ran."""
+    per = m.controllers[name].per_task
+    if all(getattr(t, "task", None) is not None for t in per):
+        return {int(t.task): bool(t.success) for t in per}
+    if len(per) == len(m.tasks):
+        return {i: bool(t.success) for i, t in enumerate(per)}
+    return {}
 
 
 def render(doc: Document, m: ControlResults, parts: list[items.Item],

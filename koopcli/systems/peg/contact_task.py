@@ -27,7 +27,7 @@ used.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -194,10 +194,3 @@ class ContactTask(InsertionTask):
         from koopcli.systems.peg.contact_report import section
 
         return section(results, runs, times)
-
-    @classmethod
-    def contrast(cls, results: Any, runs: Mapping[str, Mapping[str, np.ndarray]],
-                 better: str, worse: str, tasks: Sequence[int]) -> list[Item]:
-        from koopcli.systems.peg.insertion_report import contrast
-
-        return contrast(results, runs, better, worse, tasks)

@@ -56,22 +56,11 @@ def tune_pd(plant: PegPlant, rules: InsertionRules, starts: np.ndarray, n_steps:
             ) -> tuple[PDGains, dict[str, Any]]:
     """The grid point with the most insertions on the training ``starts`` (n, 6), ties broken
     by the shorter mean time to insertion, then grid order; and its record (insertions, tasks,
-    mean time to insertion s)."""
-    best: tuple[float, float] | None = None
-    chosen = None
-    for p, d, th, f in itertools.product(kp, kd, k_theta, fy):
-        gains = PDGains(p, d, th, f)
-        runs = run_lockstep(plant, [CompliantPD(gains, u_max)] * len(starts), starts, rules,
-                            n_steps)
-        per = [run_metrics(r, dt, u_max) for r in runs]
-        k = sum(m["success"] for m in per)
-        tti = [m["time_to_insert_s"] for m in per if m["success"]]
-        key = (-k, float(np.mean(tti)) if tti else math.inf)
-        if best is None or key < best:
-            best, chosen = key, gains
-    assert chosen is not None and best is not None
-    return chosen, {"n_inserted": -int(best[0]), "n_tasks": len(starts),
-                    "mean_time_to_insert_s": best[1] if math.isfinite(best[1]) else None}
+    mean time to insertion s). One grid point at a time, its starts stepped together."""
+    grid = _grid(kp, kd, k_theta, fy)
+    runs = [run_lockstep(plant, [CompliantPD(g, u_max)] * len(starts), starts, rules, n_steps)
+            for g in grid]
+    return _choose(grid, runs, dt, u_max)
 
 
 def tune_pd_lockstep(plant: PegPlant, rules: InsertionRules, starts: np.ndarray,
@@ -79,21 +68,33 @@ def tune_pd_lockstep(plant: PegPlant, rules: InsertionRules, starts: np.ndarray,
                      kd: Sequence[float], k_theta: Sequence[float], fy: Sequence[float]
                      ) -> tuple[PDGains, dict[str, Any]]:
     """:func:`tune_pd` with every grid point on every training start stepped on the plant
-    together (one run per pair, one parallel integration per step): the same choice, a
+    together (one run per pair, one parallel integration per step): the same rule, a
     fraction of the wall time."""
-    grid = [PDGains(p, d, th, f) for p, d, th, f in itertools.product(kp, kd, k_theta, fy)]
+    grid = _grid(kp, kd, k_theta, fy)
     n = len(starts)
     controllers = [CompliantPD(g, u_max) for g in grid for _ in range(n)]
     runs = run_lockstep(plant, controllers, np.tile(starts, (len(grid), 1)), rules, n_steps)
+    return _choose(grid, [runs[j * n:(j + 1) * n] for j in range(len(grid))], dt, u_max)
+
+
+def _grid(kp: Sequence[float], kd: Sequence[float], k_theta: Sequence[float],
+          fy: Sequence[float]) -> list[PDGains]:
+    return [PDGains(p, d, th, f) for p, d, th, f in itertools.product(kp, kd, k_theta, fy)]
+
+
+def _choose(grid: list[PDGains], runs: list[list[Any]], dt: float, u_max: np.ndarray
+            ) -> tuple[PDGains, dict[str, Any]]:
+    """The gains whose runs (``runs[j]``: grid point ``j`` on every start) insert most, ties
+    by the shorter mean time to insertion, then grid order; and its record."""
     best: tuple[float, float] | None = None
     chosen = None
-    for j, gains in enumerate(grid):
-        per = [run_metrics(r, dt, u_max) for r in runs[j * n:(j + 1) * n]]
+    for gains, per_gain in zip(grid, runs, strict=True):
+        per = [run_metrics(r, dt, u_max) for r in per_gain]
         k = sum(m["success"] for m in per)
         tti = [m["time_to_insert_s"] for m in per if m["success"]]
         key = (-k, float(np.mean(tti)) if tti else math.inf)
         if best is None or key < best:
             best, chosen = key, gains
     assert chosen is not None and best is not None
-    return chosen, {"n_inserted": -int(best[0]), "n_tasks": n,
+    return chosen, {"n_inserted": -int(best[0]), "n_tasks": len(runs[0]),
                     "mean_time_to_insert_s": best[1] if math.isfinite(best[1]) else None}
