@@ -59,3 +59,22 @@ def test_every_python_block_of_the_readme_runs(reader_folder: Path) -> None:
             failures.append(f"README.md line {line} (block line {where.lineno}): "
                             f"{type(exc).__name__}: {exc}")
     assert not failures, "README python blocks that fail:\n" + "\n".join(failures)
+
+
+def test_the_layout_names_only_what_the_tree_holds_and_every_package() -> None:
+    """README's "Layout" block: every ``koopcli/...`` path it names exists, and every
+    package folder of ``koopcli/`` is named (issue 33: the layout matches the tree)."""
+    text = README.read_text()
+    block = re.search(r"^## Layout\n\n```\n(.*?)^```", text, re.S | re.M)
+    assert block, "README.md has no Layout block"
+    root = README.parent
+    named = set(re.findall(r"koopcli/[\w/.]+", block.group(1)))
+    # "koopcli/sweep.py, sweep_model.py": a bare file name after a comma is in koopcli/ too
+    for rest in re.findall(r"^koopcli/[\w.]+\.py, ([\w.]+\.py)", block.group(1), re.M):
+        named.add(f"koopcli/{rest}")
+    missing = sorted(p for p in named if not (root / p.rstrip("/")).exists())
+    assert not missing, f"README's layout names paths that do not exist: {missing}"
+    packages = {f"koopcli/{p.name}/" for p in (root / "koopcli").iterdir()
+                if p.is_dir() and (p / "__init__.py").is_file()}
+    unnamed = sorted(p for p in packages if p not in named)
+    assert not unnamed, f"README's layout leaves out the packages {unnamed}"
