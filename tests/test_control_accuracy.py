@@ -91,3 +91,27 @@ def test_the_overview_reads_a_tracking_task_by_its_final_error(tmp_path: Path) -
     data = _write_control(tmp_path, "block_u", "block", subsets)
     line = control_line("block_u", data)
     assert line is not None and "final position error" in line
+
+
+def test_measured_errors_read_the_evaluation_and_points_pair_them_with_successes(
+        tmp_path: Path) -> None:
+    metrics = {"measured": {"horizons": ["h10", "h50"], "models": {
+        "rbf": {"pose_nrmse": {"h10": {"mean": 0.02}, "h50": {"mean": 0.1}}},
+        "dmd": {"pose_nrmse": {"h10": {"mean": 0.03}, "h50": {"mean": None}}}}}}
+    (tmp_path / "peg_u").mkdir()
+    (tmp_path / "peg_u" / "metrics.json").write_text(json.dumps(metrics))
+    horizons, errors = rc.measured_errors(tmp_path, "peg_u")
+    assert horizons == ["h10", "h50"]
+    assert errors == {"rbf": {"h10": 0.02, "h50": 0.1}, "dmd": {"h10": 0.03}}
+    assert rc.measured_errors(tmp_path, "nowhere") == ([], {})
+    subsets = {"all": SimpleNamespace(success=SimpleNamespace(n=7), n_tasks=10)}
+    m = SimpleNamespace(
+        models={"rbf": SimpleNamespace(controller="koopman_mpc_rbf"),
+                "dmd": SimpleNamespace(controller="koopman_mpc_dmd"),
+                "poly": SimpleNamespace(controller="koopman_mpc_poly")},
+        controllers={f"koopman_mpc_{k}": SimpleNamespace(subsets=subsets)
+                     for k in ("rbf", "dmd", "poly")})
+    points = {p.model: p for p in rc.model_points(m, errors, horizons)}
+    assert points["rbf"].errors == {"h10": 0.02, "h50": 0.1} and points["rbf"].rate == 0.7
+    assert points["dmd"].errors == {"h10": 0.03, "h50": None}
+    assert points["poly"].errors == {"h10": None, "h50": None}   # not evaluated: no error

@@ -73,7 +73,8 @@ def test_the_physical_errors_name_the_pose_states(block: dict) -> None:
     """``pose_error`` (issue 32) is optional, for metrics written before it; where present,
     it holds every pose state."""
     rbf = block["models"]["rbf"]
-    rbf["pose_error"] = {"x": rbf["pose_rmse"]["x"] | {"n_seeds": 1}}
+    states = block["pose_states"]                  # the block's x and xdot
+    rbf["pose_error"] = {s: rbf["pose_rmse"][s] | {"n_seeds": 1} for s in states}
     assert parse_metrics(block).models["rbf"].pose_error is not None
     rbf["pose_error"] = {"theta": rbf["pose_error"]["x"]}
     with pytest.raises(ArtefactError, match=r"models\.rbf\.pose_error has states"):

@@ -88,11 +88,47 @@ def test_upright_rule_needs_the_depth_and_the_tilt(peg: Peg) -> None:
     assert not rules.inserted(tilted[None])[0]
     tilted[2] = math.radians(0.9)
     assert rules.inserted(tilted[None])[0]
-    # at rest, not upright, on a two-point contact: wedged, as in the in-flight task
+    # at the depth and at rest but tilted 2 deg, touching neither wall: in the hole, not
+    # inserted upright, not wedged: late (the report says what late means for this task)
     run = np.repeat(tilted[None], 12, axis=0)
     run[:, 2] = math.radians(2.0)
-    assert rules.outcome(run, failed=False) in ("wedged", "late")
+    assert rules.outcome(run, failed=False) == "late"
     assert rules.outcome(np.repeat(ref[None], 3, axis=0), failed=False) == "inserted"
+
+
+def test_each_block_draws_its_tasks_from_its_own_named_stream(peg: Peg) -> None:
+    """Two blocks of the same task on one entry draw their own tasks (the stream is the
+    block's name), and one block draws the same tasks every run; tuning tasks come from
+    another stream than the held-out ones."""
+    cfg = ContactConfig(task="peg_contact", n_tasks=6, ref_n_tasks=2)
+
+    def starts(name: str) -> tuple[np.ndarray, np.ndarray]:
+        task = ContactTask(cfg, peg, dt=5e-4, entry=name, streams=Streams(0, name), stride=5)
+        return task.held_out().starts, task.tuning().starts
+
+    held, tuning = starts("peg_contact")
+    again, _ = starts("peg_contact")
+    other, _ = starts("peg_contact_b")
+    np.testing.assert_array_equal(held, again)
+    assert not np.allclose(held, other)
+    assert not np.allclose(held[: len(tuning)], tuning[: len(held)])
+
+
+def test_a_stalled_two_point_contact_is_wedged_and_a_sliding_one_is_not(peg: Peg) -> None:
+    """The wedge rule on real runs: the last states of passive drops that stall on two
+    points read wedged; the same states sliding down faster than the rule allows do not."""
+    task = _task(peg, n_tasks=8, ref_n_tasks=2)
+    held = task.held_out()
+    runs = task.run_fresh(lambda: Passive(2), held, np.arange(held.n))
+    wedged = [r for r in runs if r.outcome == "wedged"]
+    assert wedged, [r.outcome for r in runs]
+    rules = task.rules
+    for r in wedged:
+        end = r.x[: r.n_run + 1][-(rules.wedge_window + 1):]
+        assert rules.outcome(end, failed=False) == "wedged"
+        sliding = end.copy()
+        sliding[:, 1] -= np.linspace(0.0, 2.0 * rules.slide_max, end.shape[0])
+        assert rules.outcome(sliding, failed=False) != "wedged"
 
 
 def test_a_passive_drop_on_the_chamfer_wedges_or_slides_in_tilted(peg: Peg) -> None:
@@ -101,7 +137,7 @@ def test_a_passive_drop_on_the_chamfer_wedges_or_slides_in_tilted(peg: Peg) -> N
     held = task.held_out()
     runs = task.run_fresh(lambda: Passive(2), held, np.arange(held.n))
     outcomes = [r.outcome for r in runs]
-    assert "inserted" in outcomes and set(outcomes) - {"inserted"}
+    assert "inserted" in outcomes and "wedged" in outcomes
     # no flight to speak of: every run touches within 12 ms (the largest gap, 0.5 mm, falls
     # in 10 ms)
     for r in runs:
@@ -238,7 +274,6 @@ def test_two_blocks_on_one_entry_write_under_their_names(study: tuple[Path, Path
     assert contact["entry"] == flight["entry"] == "peg"
     assert contact["order"] == ["passive", "pd", "koopman_mpc_dmd", "mppi"]
     assert contact["fingerprint"] != flight["fingerprint"]
-    assert contact["tasks"] != flight["tasks"]              # their own seed streams
     assert (data / "peg_contact" / "control" / "mppi.zarr").is_file()
     assert (data / "peg_contact" / "timing" / "control.json").is_file()
     assert contact["params"]["tilt_tol_deg"] == 1.0 and "entry" not in contact["params"]
@@ -277,3 +312,17 @@ def test_the_report_has_a_section_per_block(study: tuple[Path, Path]) -> None:
     assert "Control through contact: peg_contact (task peg_contact on peg)" in md
     assert "decided in contact" in md and "tilt within 1 deg" in md
     assert "stale" not in md
+
+
+def test_the_lockstep_tuner_chooses_what_the_per_gain_tuner_chooses(peg: Peg) -> None:
+    from koopcli.systems.peg.pd import tune_pd, tune_pd_lockstep
+
+    task = _task(peg, n_tasks=4, ref_n_tasks=2)
+    starts = task.tuning().starts[:3]
+    grid = ((240.0, 60.0), (3.0,), (10.0, 0.0), (0.5, -0.5))   # the winner is not first
+    n = task.n_steps
+    one = tune_pd(task.plant, task.rules, starts, n, task.dt, task.u_max, *grid)
+    together = tune_pd_lockstep(task.plant, task.rules, starts, n, task.dt, task.u_max, *grid)
+    assert one == together
+    gains, record = together
+    assert record["n_inserted"] > 0 and (gains.kp, gains.k_theta, gains.fy) != (240.0, 10.0, 0.5)

@@ -282,10 +282,11 @@ def accuracy(doc: Document, m: ControlResults, task: Any,
     doc.paragraph(
         f"Model accuracy against control: each Koopman MPC's model with its error from "
         f"measured states (data/{m.entry}/metrics.json: the mean pose nRMSE over steps "
-        f"1..h from states measured along the validation runs, as an MPC uses a model) "
-        f"beside its closed-loop success ({conf:.0%} Wilson interval). Spearman rank "
-        f"correlation over models between error and success ({said}): a negative rho means "
-        "the more accurate models control better.")
+        f"1..h from states measured along the validation runs, as an MPC uses a model; the "
+        f"mean over the model's training seeds where it has several, while each MPC plans "
+        f"with seed 0) beside its closed-loop success ({conf:.0%} Wilson interval). "
+        f"Spearman rank correlation over models between error and success ({said}): a "
+        "negative rho means the more accurate models control better.")
     doc.table(["model", "MPC", "lifted size", *(f"nRMSE {h}" for h in horizons),
                "success"], rows)
     doc.figure(accuracy_figure(points, horizons, m.colours()),

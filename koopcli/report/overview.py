@@ -115,8 +115,9 @@ def peg_control_line(entry: str, subsets: dict[str, Any], labels: dict[str, str]
 
 def control_line(entry: str, data_dir: Path) -> str | None:
     """Closed-loop final error (a tracking task: its summaries hold ``final_error``) or
-    insertion rate (the peg's insertions) of the best Koopman MPC against the other
-    controllers (all tasks), from control block ``entry``'s control_metrics.json."""
+    insertion rate (an insertion: ``wedged``) of the best Koopman MPC against the other
+    controllers (all tasks), from control block ``entry``'s control_metrics.json; ``None``
+    for a task with neither (its own report section speaks for it)."""
     try:
         m = json.loads(control_metrics_path(data_dir, entry).read_text())
         subsets = {n: c["subsets"]["all"] for n, c in m["controllers"].items()}
@@ -126,8 +127,11 @@ def control_line(entry: str, data_dir: Path) -> str | None:
     koopman = [n for n in subsets if n.startswith("koopman_mpc_")]
     if not koopman:
         return None
-    if "final_error" not in subsets[koopman[0]]:  # an insertion (the peg's tasks)
+    first = subsets[koopman[0]]
+    if "wedged" in first:  # an insertion (the peg's tasks)
         return peg_control_line(entry, subsets, labels, koopman)
+    if "final_error" not in first:  # a task this line does not know: its section speaks
+        return None
     # the RMS over a run is mostly the initial offset, the same for every controller: the
     # final error tells them apart
     best = min(koopman, key=lambda n: subsets[n]["final_error"]["mean"])

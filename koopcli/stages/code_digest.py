@@ -235,7 +235,8 @@ def study_controls(params_path: Path) -> dict[str, str]:
     if not isinstance(blocks, dict) or not isinstance(systems, dict):
         return {}
     return {name: block["entry"] for name, block in blocks.items()
-            if isinstance(block, dict) and block.get("entry") in systems}
+            if isinstance(block, dict) and isinstance(block.get("entry"), str)
+            and block["entry"] in systems}
 
 
 def texts(root: Path, systems: Mapping[str, str],

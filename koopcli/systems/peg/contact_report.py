@@ -29,9 +29,9 @@ def intro(m: InsertionResults) -> str:
     everywhere = len(m.ref_tasks) == len(m.tasks)
     return (
         f"The insertion decided in contact: the peg starts on the chamfer, not above it, "
-        f"{len(m.tasks)} held-out starts with the lower bottom corner "
-        f"{p['start_gap'][0] * 1e3:g}-{p['start_gap'][1] * 1e3:g} mm above one of the two "
-        f"chamfers at {p['start_fraction'][0]:g}-{p['start_fraction'][1]:g} of its width "
+        f"{len(m.tasks)} held-out starts with the bottom corner on one side "
+        f"{p['start_gap'][0] * 1e3:g}-{p['start_gap'][1] * 1e3:g} mm above that side's "
+        f"chamfer at {p['start_fraction'][0]:g}-{p['start_fraction'][1]:g} of its width "
         f"from the hole edge C, tilted {p['tilt_min_deg']:g}-{p['tilt_max_deg']:g} deg "
         f"either way (the training drops' range), from rest. Forces |Fx| <= "
         f"{m.u_max[0]:g} N, |Fy| <= {m.u_max[1]:g} N at the centre of mass (below the "
@@ -39,7 +39,9 @@ def intro(m: InsertionResults) -> str:
         f"tilt turns only through contact), held over dt = {m.dt * 1e3:g} ms. Success: the "
         f"lower bottom corner {p['insert_depth'] * 1e3:g} mm below C with the centre between "
         f"the walls **and the tilt within {p['tilt_tol_deg']:g} deg**, within "
-        f"{p['run_duration']} s; wedged: stalled on a two-point contact at the end. A passive "
+        f"{p['run_duration']} s; wedged: stalled on a two-point contact at the end; late: "
+        f"not at the depth upright by then (in the hole, or at the depth still tilted). A "
+        f"passive "
         f"drop slides down the chamfer and pivots on its corner at C: the outcome depends on "
         f"what contact does to the tilt. Cost (every planner's): q = {list(p['q'])} on "
         f"(x, y - y_ref, theta, rates), r = {list(p['r_input'])}. Koopman MPC: horizon "

@@ -2,8 +2,8 @@
 starts on the chamfer, not above it, so what the controller does is decided by what contact
 will do.
 
-Each held-out start puts the peg's lower bottom corner a few tenths of a millimetre above
-one of the two chamfers (:func:`~koopcli.systems.peg.insertion_rules.draw_on_chamfer`: no
+Each held-out start puts the peg's bottom corner on one side a few tenths of a millimetre
+above that side's chamfer (:func:`~koopcli.systems.peg.insertion_rules.draw_on_chamfer`: no
 flight to line the peg up in), tilted by ``tilt_min_deg``-``tilt_max_deg`` either way (the
 training drops' range), under forces too small to lift it (``u_max`` below the weight of
 0.98 N). A passive drop slides down the chamfer, pivots on its corner as it passes the hole
@@ -15,10 +15,10 @@ weighs the tilt accordingly (``q``).
 
 Controllers as for the insertion in flight (:mod:`~koopcli.systems.peg.insertion`): the
 passive drop, the compliant PD grid-tuned on tasks of another seed stream, Koopman MPC on
-every model listed, and the ceiling, sampling MPC on the true simulator with more samples
-and update iterations (:class:`~koopcli.systems.peg.mppi.PegMPPI`), on the first
-``ref_n_tasks`` tasks. Every run steps all its tasks on the plant together, one controller
-instance per task.
+every model listed, and the ceiling, sampling MPC on the true simulator
+(:class:`~koopcli.systems.peg.mppi.PegMPPI`, ``ref_samples`` rollouts and ``ref_iterations``
+updates per replan), on the first ``ref_n_tasks`` tasks. Every run steps all its tasks on
+the plant together, one controller instance per task.
 
 Imported whenever params are validated: the plant, planners and plots are imported where
 used.
@@ -59,11 +59,11 @@ class ContactConfig(InsertionConfig):
     run_duration: float = Field(0.15, gt=0, description="time limit of a task, s (a passive "
                                 "slide from the top of the chamfer takes 0.05-0.07 s)")
     start_fraction: tuple[float, float] = Field(
-        (0.5, 0.9), description="where the lower bottom corner starts along the chamfer, "
+        (0.5, 0.9), description="where the bottom corner on the chamfer's side starts along it, "
         "stratified, C (0, the hole edge) to A (1, the top surface) (-): the upper half of "
         "the training drops' landing_fraction (0.1-0.9), where a passive slide pivots most")
     start_gap: tuple[float, float] = Field(
-        (1e-4, 5e-4), description="lower bottom corner above the chamfer surface, m (0.1-0.5 "
+        (1e-4, 5e-4), description="that corner above the chamfer surface, m (0.1-0.5 "
         "mm: 5-10 ms of flight at most)")
     tilt_min_deg: float = Field(2.0, ge=0, description="|start tilt| at least this, deg")
     tilt_max_deg: float = Field(3.0, ge=0, lt=20, description="|start tilt| at most this, "
@@ -79,8 +79,9 @@ class ContactConfig(InsertionConfig):
     pd_kp: tuple[float, ...] = Field((60.0, 120.0, 240.0), min_length=1,
                                      description="lateral gains tried, N/m")
     pd_k_theta: tuple[float, ...] = Field((0.0, 3.0, 10.0, 30.0), min_length=1,
-                                          description="tilt gains tried, N/rad (10 turns "
-                                          "a 2 deg tilt with 0.35 N, the bound)")
+                                          description="tilt gains tried, N/rad (10 asks "
+                                          "0.35 N for a 2 deg tilt, clipped to the 0.3 N "
+                                          "bound)")
     pd_fy: tuple[float, ...] = Field((-0.5, 0.0, 0.5), min_length=1,
                                      description="constant vertical forces tried, N")
     ref_n_tasks: int = Field(100, ge=1, description="held-out tasks (the first ones) the "

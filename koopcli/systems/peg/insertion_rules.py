@@ -132,12 +132,13 @@ def draw_on_chamfer(
     thetadot: tuple[float, float],
     lift_step: float = 5e-5,
 ) -> np.ndarray:
-    """``n`` start states (n, 6) with the lower bottom corner on one of the two chamfers.
+    """``n`` start states (n, 6) with a bottom corner over one of the two chamfers.
 
     The side alternates (left first: x < 0, then right). Where along the chamfer is
     stratified over ``fraction`` (0 at C, the hole edge, 1 at A, the top of the chamfer;
     one draw per equal slice, slices shuffled); the corner on that side sits ``gap`` (m,
-    uniform) above the chamfer surface; ``|tilt|`` is uniform in ``tilt`` (rad, sign a fair
+    uniform) above the chamfer surface (the other bottom corner, over the hole, lies up to
+    ``peg_width * sin|tilt|`` higher or lower); ``|tilt|`` is uniform in ``tilt`` (rad, sign a fair
     coin), as are the speeds in their ranges (m/s) and ``|thetadot|`` in ``thetadot``
     (rad/s, sign a fair coin). A start whose peg would touch elsewhere (a side on the
     rounding at C, for a tilt towards the hole with the corner near C) is raised by
