@@ -524,11 +524,12 @@ def params_(
 @app.command("list")
 @user_errors
 def list_(params: ParamsOpt = Path("params.yaml")) -> None:
-    """The registries (systems, dictionaries, models) and the study entries of the params."""
+    """The registries (systems, dictionaries, models, control tasks) and the study entries
+    and control blocks of the params."""
     from koopcli.models import MODELS
     from koopcli.observables import DICTIONARIES
     from koopcli.params import plain_doc
-    from koopcli.systems import MODULES
+    from koopcli.systems import MODULES, TASKS
 
     width = max(len(n) for n in (*MODULES, *DICTIONARIES, *MODELS)) + 2
     print("systems (simulate.<entry> picks one through `systems`):")
@@ -540,11 +541,19 @@ def list_(params: ParamsOpt = Path("params.yaml")) -> None:
     print("models (`models`, or `rbf_models` for those that lift with an RBF set):")
     for name, spec in MODELS.items():
         print(f"  {name:<{width}}{spec.role:<10}{spec.description}")
+    print("control tasks (`control.<name>.task`, on a study entry of the system named):")
+    for name, task in TASKS.items():
+        about = plain_doc(task.__doc__).split("; see the module docstring")[0].rstrip(".")
+        print(f"  {name:<{width}}{task.system:<10}{about}")
     if params.is_file():
         p = _load(params)
         entries = ", ".join(f"{k} ({v})" for k, v in p.systems.items())
         models = dict.fromkeys(m for e in p.systems for m in p.models_of(e))
         print(f"study in {params}: entries {entries}; models {', '.join(models)}")
+        blocks = ", ".join(f"{n} ({p.control(n).task} on {p.control_entry(n)})"
+                           for n in p.top.control)
+        if blocks:
+            print(f"control blocks: {blocks}")
 
 
 def main() -> None:

@@ -251,6 +251,10 @@ def test_list_prints_plain_one_line_descriptions() -> None:
     result = koop("list", "--params", ROOT / "params.yaml")
     assert result.exit_code == 0, result.output
     assert "A peg dropped onto a chamfered hole." in result.stdout
+    # the control tasks each system provides, and the study's control blocks
+    assert "Insert the peg upright from a start on the chamfer" in result.stdout
+    assert "peg_u_contact (peg_contact on peg_u)" in result.stdout
+    assert "module docstring" not in result.stdout
     for line in result.stdout.splitlines():
         assert ":class:" not in line and "``" not in line and ":func:" not in line, line
     rows = [line for line in result.stdout.splitlines() if line.startswith("  ")]
