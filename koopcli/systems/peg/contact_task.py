@@ -91,12 +91,9 @@ class ContactConfig(InsertionConfig):
     ref_iterations: int = Field(1, ge=1, description="MPPI updates per replan")
 
     @model_validator(mode="after")
-    def _check(self) -> ContactConfig:  # replaces the in-flight task's checks
-        for name in ("start_fraction", "start_gap", "start_xdot", "start_ydot",
-                     "start_thetadot"):
-            low, high = getattr(self, name)
-            if not low <= high:
-                raise ValueError(f"{name}=({low}, {high}) must have low <= high")
+    def _check(self) -> ContactConfig:  # replaces the in-flight task's start checks
+        self._check_ranges(("start_fraction", "start_gap", "start_xdot", "start_ydot",
+                            "start_thetadot"))
         if not (0.0 <= self.start_fraction[0] and self.start_fraction[1] <= 1.0):
             raise ValueError(f"start_fraction={self.start_fraction} must lie in [0, 1] (C to A)")
         if self.start_gap[0] < 0:
@@ -106,13 +103,7 @@ class ContactConfig(InsertionConfig):
         if not self.tilt_min_deg <= self.tilt_max_deg:
             raise ValueError(f"tilt_min_deg={self.tilt_min_deg} exceeds "
                              f"tilt_max_deg={self.tilt_max_deg}")
-        if len(set(self.models)) != len(self.models):
-            raise ValueError(f"models={list(self.models)} lists a model twice")
-        if self.ref_horizon % self.ref_replan:
-            raise ValueError(f"ref_replan={self.ref_replan} must divide "
-                             f"ref_horizon={self.ref_horizon}")
-        if self.ref_n_tasks > self.n_tasks:
-            raise ValueError(f"ref_n_tasks={self.ref_n_tasks} exceeds n_tasks={self.n_tasks}")
+        self._check_planners()
         return self
 
 

@@ -119,14 +119,23 @@ class InsertionConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> InsertionConfig:
-        for name in ("start_offset", "start_height", "start_xdot", "start_ydot"):
-            low, high = getattr(self, name)
-            if not low <= high:
-                raise ValueError(f"{name}=({low}, {high}) must have low <= high")
+        self._check_ranges(("start_offset", "start_height", "start_xdot", "start_ydot"))
         if self.start_offset[0] < 0:
             raise ValueError(f"start_offset={self.start_offset} is a distance: low >= 0")
         if self.start_height[0] <= 0:
             raise ValueError(f"start_height={self.start_height} must start above 0 m")
+        self._check_planners()
+        return self
+
+    def _check_ranges(self, names: Sequence[str]) -> None:
+        """Each (low, high) field named has low <= high."""
+        for name in names:
+            low, high = getattr(self, name)
+            if not low <= high:
+                raise ValueError(f"{name}=({low}, {high}) must have low <= high")
+
+    def _check_planners(self) -> None:
+        """The model list and the reference planner's settings (every peg task's)."""
         if len(set(self.models)) != len(self.models):
             raise ValueError(f"models={list(self.models)} lists a model twice")
         if self.ref_horizon % self.ref_replan:
@@ -134,7 +143,6 @@ class InsertionConfig(BaseModel):
                              f"ref_horizon={self.ref_horizon}")
         if self.ref_n_tasks > self.n_tasks:
             raise ValueError(f"ref_n_tasks={self.ref_n_tasks} exceeds n_tasks={self.n_tasks}")
-        return self
 
 
 def summary(tasks: Sequence[Mapping[str, Any]], confidence: float) -> dict[str, Any]:
