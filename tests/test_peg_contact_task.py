@@ -314,15 +314,23 @@ def test_the_report_has_a_section_per_block(study: tuple[Path, Path]) -> None:
     assert "stale" not in md
 
 
-def test_the_lockstep_tuner_chooses_what_the_per_gain_tuner_chooses(peg: Peg) -> None:
-    from koopcli.systems.peg.pd import tune_pd, tune_pd_lockstep
+def test_the_lockstep_tuner_chooses_what_one_gain_at_a_time_chooses(peg: Peg) -> None:
+    """tune_pd steps every grid point on every start together; one grid point at a time,
+    its starts stepped together, must give the same choice and record."""
+    import itertools
+
+    from koopcli.systems.peg.closed_loop import run_lockstep
+    from koopcli.systems.peg.pd import CompliantPD, PDGains, choose, tune_pd
 
     task = _task(peg, n_tasks=4, ref_n_tasks=2)
     starts = task.tuning().starts[:3]
     grid = ((240.0, 60.0), (3.0,), (10.0, 0.0), (0.5, -0.5))   # the winner is not first
     n = task.n_steps
-    one = tune_pd(task.plant, task.rules, starts, n, task.dt, task.u_max, *grid)
-    together = tune_pd_lockstep(task.plant, task.rules, starts, n, task.dt, task.u_max, *grid)
+    gains_grid = [PDGains(*g) for g in itertools.product(*grid)]
+    per_gain = [run_lockstep(task.plant, [CompliantPD(g, task.u_max)] * len(starts), starts,
+                             task.rules, n) for g in gains_grid]
+    one = choose(gains_grid, per_gain, task.dt, task.u_max)
+    together = tune_pd(task.plant, task.rules, starts, n, task.dt, task.u_max, *grid)
     assert one == together
     gains, record = together
     assert record["n_inserted"] > 0 and (gains.kp, gains.k_theta, gains.fy) != (240.0, 10.0, 0.5)

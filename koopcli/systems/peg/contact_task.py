@@ -130,14 +130,11 @@ class ContactTask(InsertionTask):
                               f"the +-{trained:g} deg the entry's drops start with (its "
                               "simulate block's tilt_max_deg): the models never saw it")
 
-    def __init__(self, cfg: Any, system: Any, *, dt: float, entry: str, streams: Any,
-                 stride: int = 1) -> None:
+    def _rules(self, geometry: Any, wedge_window: int, slide_max: float) -> Any:
         from koopcli.systems.peg.insertion_rules import UprightRules
 
-        super().__init__(cfg, system, dt=dt, entry=entry, streams=streams, stride=stride)
-        base = self.rules
-        self.rules = UprightRules(base.geometry, base.insert_depth, base.wedge_window,
-                                  base.slide_max, math.radians(cfg.tilt_tol_deg))
+        return UprightRules(geometry, self.cfg.insert_depth, wedge_window, slide_max,
+                            math.radians(self.cfg.tilt_tol_deg))
 
     # -- tasks ------------------------------------------------------------------------
 
@@ -151,19 +148,6 @@ class ContactTask(InsertionTask):
                                      math.radians(cfg.tilt_max_deg)),
                                xdot=cfg.start_xdot, ydot=cfg.start_ydot,
                                thetadot=cfg.start_thetadot)
-
-    def tune(self, tasks: Any) -> Any:
-        """The PD's grid, every gain on every training task stepped together."""
-        from koopcli.control.task import Tuning
-        from koopcli.systems.peg.pd import tune_pd_lockstep
-
-        cfg = self.cfg
-        gains, record = tune_pd_lockstep(self.plant, self.rules, tasks.starts, self.n_steps,
-                                         self.dt, self.u_max, cfg.pd_kp, cfg.pd_kd,
-                                         cfg.pd_k_theta, cfg.pd_fy)
-        self._gains = gains
-        return Tuning("pd", {"kp": gains.kp, "kd": gains.kd, "k_theta": gains.k_theta,
-                             "fy": gains.fy, **record})
 
     # -- the closed loop --------------------------------------------------------------
 

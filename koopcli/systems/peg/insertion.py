@@ -204,7 +204,6 @@ class InsertionTask(ControlTask):
 
     def __init__(self, cfg: Any, system: Any, *, dt: float, entry: str, streams: Streams,
                  stride: int = 1) -> None:
-        from koopcli.systems.peg.insertion_rules import InsertionRules
         from koopcli.systems.peg.plant import PegPlant
 
         super().__init__(cfg, system, dt=dt, entry=entry, streams=streams, stride=stride)
@@ -217,10 +216,16 @@ class InsertionTask(ControlTask):
         # read at the simulation's own rate
         self.plant = PegPlant(geo.as_array(), system.physics.as_array(geo), sim.peg_mass,
                               sim.gravity, sim.rtol, atol, self.dt, stride)
-        self.rules = InsertionRules(geo, cfg.insert_depth,
-                                    max(1, int(round(cfg.wedge_window / self.dt))),
-                                    sim.wedge_slide_max)
+        self.rules = self._rules(geo, max(1, int(round(cfg.wedge_window / self.dt))),
+                                 sim.wedge_slide_max)
         self._gains: Any = None
+
+    def _rules(self, geometry: Any, wedge_window: int, slide_max: float) -> Any:
+        """The success and outcome rules (``wedge_window`` control steps, ``slide_max`` m);
+        a task with another success rule overrides this."""
+        from koopcli.systems.peg.insertion_rules import InsertionRules
+
+        return InsertionRules(geometry, self.cfg.insert_depth, wedge_window, slide_max)
 
     # -- tasks ------------------------------------------------------------------------
 
@@ -264,6 +269,7 @@ class InsertionTask(ControlTask):
         return f"the PD on {cfg.pd_n_tasks} training tasks ({n_grid} gains)"
 
     def tune(self, tasks: TaskSet) -> Tuning:
+        """The PD's grid, every gain on every training task stepped on the plant together."""
         from koopcli.systems.peg.pd import tune_pd
 
         cfg = self.cfg

@@ -56,25 +56,13 @@ def tune_pd(plant: PegPlant, rules: InsertionRules, starts: np.ndarray, n_steps:
             ) -> tuple[PDGains, dict[str, Any]]:
     """The grid point with the most insertions on the training ``starts`` (n, 6), ties broken
     by the shorter mean time to insertion, then grid order; and its record (insertions, tasks,
-    mean time to insertion s). One grid point at a time, its starts stepped together."""
-    grid = _grid(kp, kd, k_theta, fy)
-    runs = [run_lockstep(plant, [CompliantPD(g, u_max)] * len(starts), starts, rules, n_steps)
-            for g in grid]
-    return _choose(grid, runs, dt, u_max)
-
-
-def tune_pd_lockstep(plant: PegPlant, rules: InsertionRules, starts: np.ndarray,
-                     n_steps: int, dt: float, u_max: np.ndarray, kp: Sequence[float],
-                     kd: Sequence[float], k_theta: Sequence[float], fy: Sequence[float]
-                     ) -> tuple[PDGains, dict[str, Any]]:
-    """:func:`tune_pd` with every grid point on every training start stepped on the plant
-    together (one run per pair, one parallel integration per step): the same rule, a
-    fraction of the wall time."""
+    mean time to insertion s). Every grid point on every start is stepped on the plant
+    together (one run per pair, one parallel integration per step)."""
     grid = _grid(kp, kd, k_theta, fy)
     n = len(starts)
     controllers = [CompliantPD(g, u_max) for g in grid for _ in range(n)]
     runs = run_lockstep(plant, controllers, np.tile(starts, (len(grid), 1)), rules, n_steps)
-    return _choose(grid, [runs[j * n:(j + 1) * n] for j in range(len(grid))], dt, u_max)
+    return choose(grid, [runs[j * n:(j + 1) * n] for j in range(len(grid))], dt, u_max)
 
 
 def _grid(kp: Sequence[float], kd: Sequence[float], k_theta: Sequence[float],
@@ -82,9 +70,10 @@ def _grid(kp: Sequence[float], kd: Sequence[float], k_theta: Sequence[float],
     return [PDGains(p, d, th, f) for p, d, th, f in itertools.product(kp, kd, k_theta, fy)]
 
 
-def _choose(grid: list[PDGains], runs: list[list[Any]], dt: float, u_max: np.ndarray
+def choose(grid: list[PDGains], runs: list[list[Any]], dt: float, u_max: np.ndarray
             ) -> tuple[PDGains, dict[str, Any]]:
-    """The gains whose runs (``runs[j]``: grid point ``j`` on every start) insert most, ties
+    """The gains whose runs (``runs[j]``: grid point ``j`` on every start, any list of run
+    records) insert most, ties
     by the shorter mean time to insertion, then grid order; and its record."""
     best: tuple[float, float] | None = None
     chosen = None
